@@ -1,0 +1,39 @@
+# The two commands a user needs (README): `make demo` and `make test`. Everything else is theirs.
+VENV   ?= .venv
+PYTHON ?= python3
+PY     := $(VENV)/bin/python
+PREFIX := $(abspath $(VENV))
+STAMP  := $(VENV)/.defnet-installed
+
+# ROS traffic never leaves this machine; MuJoCo renders offscreen; ros2 run / ament_index find the
+# package in the venv prefix.
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+export MUJOCO_GL ?= egl
+export AMENT_PREFIX_PATH := $(PREFIX)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
+export PYTHONDONTWRITEBYTECODE := 1
+
+SOURCES := $(shell find defnet_core sim_bridge defnet_ros config launch resource -type f -not -name '*.pyc' 2>/dev/null) \
+           setup.py package.xml requirements.txt
+
+.PHONY: demo test install clean
+
+demo: $(STAMP)
+	$(VENV)/bin/defnet demo
+
+test: $(STAMP)
+	$(PY) -m pytest
+
+install: $(STAMP)
+
+# The package is installed (not editable) so that data_files lay out lib/defnet_ros/<node> and the
+# ament index marker in the venv prefix; it is reinstalled whenever a source file changes.
+$(STAMP): $(SOURCES)
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet -r requirements.txt
+	$(PY) -m pip install --quiet --no-deps --force-reinstall --no-build-isolation .
+	rm -rf build *.egg-info
+	touch $(STAMP)
+
+clean:
+	rm -rf $(VENV) build *.egg-info
