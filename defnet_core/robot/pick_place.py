@@ -1,0 +1,222 @@
+"""The pick-and-place primitive: plan it whole, validate it whole, then execute it step by step.
+
+Sequence (issue 5, SoftGym's primitive in REFERENCE.md): home -> above grasp -> down -> close ->
+lift -> transit above place -> down -> open -> up -> home. Moves without the towel (to above the
+grasp, back home) are ruckig joint moves; every move with the gripper near or holding the towel is a
+straight TCP line. Positions are TCP positions in base_link
+after :func:`to_base_link`; the orientation is top-down with the jaws closing along pick->place
+(:func:`~defnet_core.robot.kinematics.grasp_rotation`), held through the carry so the towel is not
+twisted. A plan is a tuple of steps (trajectories and gripper commands) for any back end.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from defnet_core.robot.backends import MotionBackend
+from defnet_core.robot.config import RobotConfig
+from defnet_core.robot.errors import EmergencyStopped, ExecutionError, GripperError, SafetyError
+from defnet_core.robot.gripper import Gripper
+from defnet_core.robot.kinematics import Ur5Kinematics, grasp_rotation, pose_from
+from defnet_core.robot.safety import EmergencyStop, SafetyChecker
+from defnet_core.robot.trajectory import JointTrajectory, TrajectoryPlanner
+from defnet_core.workspace import WorkspaceConfig
+
+FRAMES = ("base_link", "table", "camera")
+
+# The robot must be where the plan starts (rad): farther means it moved since planning.
+_START_TOLERANCE_RAD = 0.02
+
+
+def to_base_link(point, frame: str, workspace: WorkspaceConfig, T_base_camera=None) -> np.ndarray:
+    """A 3-D point in ``frame`` -> base_link. ``table``: workspace.yaml's table frame
+    (WorkspaceConfig.table_to_base); ``camera``: the camera's optical frame, ``T_base_camera`` its
+    4x4 pose in base_link (the configured extrinsics); ``base_link``: unchanged."""
+    point = np.asarray(point, dtype=np.float64)
+    if point.shape != (3,):
+        raise SafetyError("finite pose", point.tolist(), f"a point must be 3 numbers, got {point.tolist()!r}")
+    if not np.all(np.isfinite(point)):
+        raise SafetyError("finite pose", point.tolist(), f"point {point.tolist()!r} in {frame} is not finite")
+    if frame == "base_link":
+        return point
+    if frame == "table":
+        return workspace.table_to_base(point)
+    if frame == "camera":
+        transform = None if T_base_camera is None else np.asarray(T_base_camera, dtype=np.float64)
+        if transform is None or transform.shape != (4, 4) or not np.all(np.isfinite(transform)):
+            raise ValueError(f"frame 'camera' needs T_base_camera as a finite 4x4 transform, got {T_base_camera!r}")
+        return transform[:3, :3] @ point + transform[:3, 3]
+    raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
+
+
+@dataclass(frozen=True)
+class TrajectoryStep:
+    name: str
+    trajectory: JointTrajectory
+
+
+@dataclass(frozen=True)
+class GripperStep:
+    name: str
+    close: bool   # True: close on the towel; False: open and release it
+
+
+@dataclass(frozen=True)
+class PickPlacePlan:
+    """The validated steps, and the grasp / place TCP poses (4x4, base_link) they reach."""
+
+    steps: tuple[TrajectoryStep | GripperStep, ...]
+    grasp_pose: np.ndarray
+    place_pose: np.ndarray
+
+    @property
+    def trajectories(self) -> list[JointTrajectory]:
+        return [step.trajectory for step in self.steps if isinstance(step, TrajectoryStep)]
+
+    @property
+    def robot_time_s(self) -> float:
+        """The arm's motion time (the gripper's open / close time comes on top)."""
+        return sum(trajectory.duration for trajectory in self.trajectories)
+
+
+class PickPlacePlanner:
+    """Plans :class:`PickPlacePlan` s with the configured heights, speeds and limits."""
+
+    def __init__(self, config: RobotConfig = RobotConfig(), workspace: WorkspaceConfig = WorkspaceConfig(),
+                 kinematics: Ur5Kinematics | None = None):
+        self.config = config
+        self.workspace = workspace
+        self.kinematics = kinematics or Ur5Kinematics(config.kinematics, config.ik,
+                                                      config.limits.position_min, config.limits.position_max)
+        self.trajectories = TrajectoryPlanner(self.kinematics, config.limits, config.motion)
+        self.safety = SafetyChecker(self.kinematics, config.limits, config.safety, workspace)
+
+    def plan(self, grasp, place, current_joints, frame: str = "base_link", T_base_camera=None) -> PickPlacePlan:
+        """Plan a pick at ``grasp`` and a place at ``place`` (TCP positions, 3-vectors in ``frame``,
+        see :func:`to_base_link`) from the robot's ``current_joints``. Raises SafetyError (a
+        ValueError naming the check and the value) when any target or any sample of any motion
+        fails a check; the returned plan has passed them all."""
+        motion = self.config.motion
+        self.safety.check_joints(current_joints, "current joints")
+        grasp = self.safety.check_tcp_position(to_base_link(grasp, frame, self.workspace, T_base_camera), "grasp")
+        place = self.safety.check_tcp_position(to_base_link(place, frame, self.workspace, T_base_camera), "place")
+        lift = np.array([0.0, 0.0, motion.lift_height_m])
+        approach = np.array([0.0, 0.0, motion.approach_height_m])
+        for position, what in ((grasp + approach, "above grasp"), (grasp + lift, "lift"),
+                               (place + lift, "above place"), (place + approach, "up after place")):
+            self.safety.check_tcp_position(position, what)
+        try:
+            rotation = grasp_rotation(grasp[:2], place[:2])
+        except ValueError as exc:
+            raise SafetyError("fold length", float(np.linalg.norm(place[:2] - grasp[:2])), str(exc)) from exc
+        home = np.asarray(motion.home_joints, dtype=np.float64)
+        moves = self.trajectories
+
+        q_above_grasp = self.kinematics.ik(pose_from(rotation, grasp + approach), home, half_turn_symmetric=True)
+        descend = moves.cartesian_line(q_above_grasp, grasp, "down to grasp")
+        to_grasp = JointTrajectory.chain([moves.joint_move(current_joints, home, "to home"),
+                                          moves.joint_move(home, q_above_grasp, "above grasp"), descend])
+        # Lines hold the orientation reached above the grasp (the target or its half-turned twin),
+        # so the towel is not twisted on the way.
+        lifted = moves.cartesian_line(descend.goal, grasp + lift, "lift")
+        # Carrying the towel, the transit is a straight line at the lift height, as in SoftGym's
+        # primitive (REFERENCE.md): the held corner follows the fold's path. A joint move there
+        # would let it sag or swing by up to ~6 cm over the ROI and drag the towel.
+        transit = moves.cartesian_line(lifted.goal, place + lift, "transit above place")
+        lower = moves.cartesian_line(transit.goal, place, "down to place")
+        carry = JointTrajectory.chain([lifted, transit, lower])
+        rise = moves.cartesian_line(lower.goal, place + approach, "up")
+        retreat = JointTrajectory.chain([rise, moves.joint_move(rise.goal, home, "home")])
+
+        steps = (TrajectoryStep("to grasp", to_grasp), GripperStep("close", close=True),
+                 TrajectoryStep("carry", carry), GripperStep("open", close=False),
+                 TrajectoryStep("retreat", retreat))
+        result = PickPlacePlan(steps, self.kinematics.fk(descend.goal), self.kinematics.fk(lower.goal))
+        self.validate(result)
+        return result
+
+    def validate(self, plan: PickPlacePlan) -> None:
+        """Every trajectory of ``plan`` passes the safety checks and they chain without a jump."""
+        previous_goal = None
+        for step in plan.steps:
+            if isinstance(step, TrajectoryStep):
+                self.safety.check_trajectory(step.trajectory, step.name)
+                if previous_goal is not None and np.abs(step.trajectory.start - previous_goal).max() > 1e-6:
+                    raise SafetyError("continuity", step.trajectory.start.tolist(),
+                                      f"step {step.name!r} does not start where the previous motion ended")
+                previous_goal = step.trajectory.goal
+
+
+class Outcome(enum.Enum):
+    DONE = "done"
+    REFUSED = "refused"            # a safety check failed; nothing moved
+    STOPPED = "stopped"            # the emergency stop was triggered
+    MOTION_FAULT = "motion fault"  # timeout, lost feedback, the back end failed
+    GRIPPER_FAULT = "gripper fault"
+
+
+@dataclass(frozen=True)
+class ExecutionResult:
+    outcome: Outcome
+    message: str
+    steps_completed: int
+
+    @property
+    def success(self) -> bool:
+        return self.outcome is Outcome.DONE
+
+
+class PickPlaceExecutor:
+    """Runs a plan on a motion back end and a gripper, step by step, after validating all of it.
+
+    Between steps it checks the emergency stop; the back ends check it between samples. Any fault
+    stops the arm (``backend.stop()``) and is reported in the :class:`ExecutionResult`, never raised:
+    the caller (the ROS node) answers its request with it.
+    """
+
+    def __init__(self, planner: PickPlacePlanner, backend: MotionBackend, gripper: Gripper,
+                 emergency_stop: EmergencyStop | None = None):
+        self.planner = planner
+        self.backend = backend
+        self.gripper = gripper
+        self.emergency_stop = emergency_stop or EmergencyStop()
+
+    def execute(self, plan: PickPlacePlan) -> ExecutionResult:
+        try:
+            self.planner.validate(plan)
+            start = plan.trajectories[0].start
+            current = np.asarray(self.backend.current_joints(), dtype=np.float64)
+            offset = float(np.abs(current - start).max())
+            if offset > _START_TOLERANCE_RAD:
+                raise SafetyError("start state", offset, f"the robot is {offset:.4f} rad from the plan's start "
+                                  f"(more than {_START_TOLERANCE_RAD}); replan from the current joints")
+        except (SafetyError, ExecutionError) as exc:  # nothing has moved
+            return ExecutionResult(Outcome.REFUSED, str(exc), 0)
+        done = 0
+        try:
+            for step in plan.steps:
+                if self.emergency_stop.is_set():
+                    raise EmergencyStopped(f"emergency stop before step {step.name!r}: {self.emergency_stop.reason}")
+                if isinstance(step, TrajectoryStep):
+                    self.backend.execute(step.trajectory, self.emergency_stop)
+                elif step.close:
+                    self.gripper.close()
+                else:
+                    # The towel must still be held when it reaches the place point.
+                    self.gripper.check_holding()
+                    self.gripper.open()
+                done += 1
+        except EmergencyStopped as exc:
+            self.backend.stop()
+            return ExecutionResult(Outcome.STOPPED, str(exc), done)
+        except ExecutionError as exc:
+            self.backend.stop()
+            return ExecutionResult(Outcome.MOTION_FAULT, str(exc), done)
+        except GripperError as exc:
+            self.backend.stop()
+            return ExecutionResult(Outcome.GRIPPER_FAULT, str(exc), done)
+        return ExecutionResult(Outcome.DONE, f"pick-and-place done in {len(plan.steps)} steps, "
+                                             f"{plan.robot_time_s:.2f} s of arm motion", done)
