@@ -1,0 +1,184 @@
+"""The FAM's FlowNet: flow from (current, sub-goal) height maps (paper, Sec. "Folding action module").
+
+FabricFlowNet's cut-down FlowNetS (REFERENCE.md, "FabricFlowNet"; thomasweng15/FabricFlowNet):
+input 2 channels (current, sub-goal) at 200x200; encoder conv1 7x7 s2, conv2-3 5x5 s2, conv4-6 3x3 s2,
+each of conv3-6 followed by a 3x3 s1 conv, BatchNorm + LeakyReLU(0.1); widths (8, 16, 32, 64, 128)
+with conv5 keeping width[3] and conv6 going to width[4]; a FlowNetS refinement decoder predicting
+flow at every scale; only the 50x50 flow is output, bilinearly upsampled x4 to the input size.
+
+Flow convention (shared with the ground-truth flow of the data module): ``flow[:, 0]`` is the
+displacement along u (columns), ``flow[:, 1]`` along v (rows), in pixels, stored at the pre-action
+pixel ``[v, u]``; a particle at (u, v) before the action is at (u, v) + flow[:, v, u] after it.
+
+The decoder's transposed convolutions fit the encoder's sizes exactly when the image side is
+64 m - 56 (72, 136, 200, 264, ...): 200 is the design's observation; 72 keeps tests fast.
+Inputs are height maps in metres, divided by ``max_height_m`` inside the model.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from defnet_core.config import require
+
+
+@dataclass(frozen=True)
+class FlowNetConfig:
+    image_size: int = 200
+    widths: tuple[int, int, int, int, int] = (8, 16, 32, 64, 128)
+    batch_norm: bool = True
+    max_height_m: float = 0.05
+
+    def __post_init__(self):
+        require(isinstance(self.image_size, int) and self.image_size >= 72 and (self.image_size + 56) % 64 == 0,
+                f"image_size must be 64 m - 56 px (72, 136, 200, 264, ...) for the FlowNetS decoder, "
+                f"got {self.image_size!r}")
+        require(len(self.widths) == 5 and all(isinstance(w, int) and w >= 1 for w in self.widths),
+                f"widths must be 5 positive ints, got {self.widths!r}")
+        require(isinstance(self.batch_norm, bool), f"batch_norm must be a bool, got {self.batch_norm!r}")
+        require(math.isfinite(self.max_height_m) and self.max_height_m > 0,
+                f"max_height_m must be a positive finite number of metres, got {self.max_height_m!r}")
+
+
+def _conv(batch_norm: bool, in_channels: int, out_channels: int, kernel_size: int = 3, stride: int = 1) -> nn.Module:
+    pad = (kernel_size - 1) // 2
+    if batch_norm:
+        return nn.Sequential(nn.Conv2d(in_channels, out_channels, kernel_size, stride, pad, bias=False),
+                             nn.BatchNorm2d(out_channels), nn.LeakyReLU(0.1, inplace=True))
+    return nn.Sequential(nn.Conv2d(in_channels, out_channels, kernel_size, stride, pad), nn.LeakyReLU(0.1, inplace=True))
+
+
+def _deconv(in_channels: int, out_channels: int, kernel_size: int = 3) -> nn.Module:
+    return nn.Sequential(nn.ConvTranspose2d(in_channels, out_channels, kernel_size, 2, 1), nn.LeakyReLU(0.1, inplace=True))
+
+
+def _predict_flow(in_channels: int) -> nn.Module:
+    return nn.Conv2d(in_channels, 2, 3, 1, 1)
+
+
+class FlowNet(nn.Module):
+    def __init__(self, config: FlowNetConfig | None = None):
+        super().__init__()
+        self.config = config or FlowNetConfig()
+        bn = self.config.batch_norm
+        w0, w1, w2, w3, w4 = self.config.widths
+        self.conv1 = _conv(bn, 2, w0, 7, 2)
+        self.conv2 = _conv(bn, w0, w1, 5, 2)
+        self.conv3 = nn.Sequential(_conv(bn, w1, w2, 5, 2), _conv(bn, w2, w2))
+        self.conv4 = nn.Sequential(_conv(bn, w2, w3, 3, 2), _conv(bn, w3, w3))
+        self.conv5 = nn.Sequential(_conv(bn, w3, w3, 3, 2), _conv(bn, w3, w3))
+        self.conv6 = nn.Sequential(_conv(bn, w3, w4, 3, 2), _conv(bn, w4, w4))
+
+        self.deconv5 = _deconv(w4, w3)
+        self.deconv4 = _deconv(w3 + w3 + 2, w2)
+        self.deconv3 = _deconv(w3 + w2 + 2, w1)
+        self.deconv2 = _deconv(w2 + w1 + 2, w0, kernel_size=4)
+
+        self.predict_flow6 = _predict_flow(w4)
+        self.predict_flow5 = _predict_flow(w3 + w3 + 2)
+        self.predict_flow4 = _predict_flow(w3 + w2 + 2)
+        self.predict_flow3 = _predict_flow(w2 + w1 + 2)
+        self.predict_flow2 = _predict_flow(w1 + w0 + 2)
+
+        self.upsample_flow6 = nn.ConvTranspose2d(2, 2, 3, 2, 1, bias=False)
+        self.upsample_flow5 = nn.ConvTranspose2d(2, 2, 3, 2, 1, bias=False)
+        self.upsample_flow4 = nn.ConvTranspose2d(2, 2, 3, 2, 1, bias=False)
+        self.upsample_flow3 = nn.ConvTranspose2d(2, 2, 4, 2, 1, bias=False)
+
+        # FabricFlowNet's initialisation: Xavier-uniform weights, uniform [0, 1) biases
+        for m in self.modules():
+            if isinstance(m, (nn.Conv2d, nn.ConvTranspose2d)):
+                nn.init.xavier_uniform_(m.weight)
+                if m.bias is not None:
+                    nn.init.uniform_(m.bias)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """(B, 2, H, W) [current, sub-goal] height maps in metres -> (B, 2, H, W) flow in pixels."""
+        s = self.config.image_size
+        if x.dim() != 4 or tuple(x.shape[1:]) != (2, s, s):
+            raise ValueError(f"FlowNet input must be (B, 2, {s}, {s}), got shape {tuple(x.shape)}")
+        x = x / self.config.max_height_m
+        out2 = self.conv2(self.conv1(x))
+        out3 = self.conv3(out2)
+        out4 = self.conv4(out3)
+        out5 = self.conv5(out4)
+        out6 = self.conv6(out5)
+
+        flow6 = self.predict_flow6(out6)
+        concat5 = torch.cat((out5, self.deconv5(out6), self.upsample_flow6(flow6)), 1)
+        flow5 = self.predict_flow5(concat5)
+        concat4 = torch.cat((out4, self.deconv4(concat5), self.upsample_flow5(flow5)), 1)
+        flow4 = self.predict_flow4(concat4)
+        concat3 = torch.cat((out3, self.deconv3(concat4), self.upsample_flow4(flow4)), 1)
+        flow3 = self.predict_flow3(concat3)
+        concat2 = torch.cat((out2, self.deconv2(concat3), self.upsample_flow3(flow3)), 1)
+        flow2 = self.predict_flow2(concat2)
+        return F.interpolate(flow2, scale_factor=4, mode="bilinear", align_corners=False)
+
+
+def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """FabricFlowNet's masked end-point error: per image, the L2 norm of (gt - pred * mask) summed
+    over pixels and divided by the number of mask pixels; averaged over the batch.
+
+    pred, target: (B, 2, H, W) pixels; mask: (B, H, W) or (B, 1, H, W), 1 at visible particles
+    (the ground truth is 0 off the mask, so those pixels add nothing). An image with an empty mask
+    has no defined error and is refused.
+    """
+    if mask.dim() == 3:
+        mask = mask.unsqueeze(1)
+    if pred.shape != target.shape or pred.dim() != 4 or pred.shape[1] != 2 or mask.shape != (pred.shape[0], 1, *pred.shape[2:]):
+        raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must be (B, 2, H, W) "
+                         f"and mask {tuple(mask.shape)} (B, 1, H, W)")
+    mask = mask.to(pred.dtype)
+    counts = mask.flatten(1).sum(dim=1)
+    if (counts == 0).any():
+        raise ValueError(f"empty flow mask in batch item(s) {torch.nonzero(counts == 0).flatten().tolist()}")
+    per_pixel = torch.linalg.vector_norm(target - pred * mask, dim=1)  # (B, H, W)
+    return (per_pixel.flatten(1).sum(dim=1) / counts).mean()
+
+
+def draw_flow_augmentation(rng: np.random.Generator, probability: float = 0.9, max_angle_deg: float = 5.0,
+                           max_shift_px: float = 5.0) -> tuple[float, tuple[float, float]] | None:
+    """FabricFlowNet's draw: with ``probability``, an angle in +-max_angle_deg and a shift in
+    +-max_shift_px per axis (uniform); None means "leave this sample as it is"."""
+    if rng.random() >= probability:
+        return None
+    angle = float(rng.uniform(-max_angle_deg, max_angle_deg))
+    du, dv = rng.uniform(-max_shift_px, max_shift_px, size=2)
+    return angle, (float(du), float(dv))
+
+
+def augment_flow_sample(current: np.ndarray, subgoal: np.ndarray, flow: np.ndarray, mask: np.ndarray,
+                        angle_deg: float, shift_px: tuple[float, float]):
+    """Rotate (about the image centre) and shift one training sample, keeping the flow consistent.
+
+    FabricFlowNet's augmentation (REFERENCE.md: +-5 deg, +-5 px, p = 0.9; the caller draws them).
+    Every image moves by the same affine map p' = A p + t on pixel coordinates (u, v); a flow vector
+    is a displacement, so it becomes A f, and it moves with its pre-action pixel. Images are
+    resampled bilinearly; flow and mask by nearest neighbour, so a flow value is never blended
+    with the zeros off the cloth. Pixels that come from outside the image are 0 (bare table).
+
+    current, subgoal: (H, W) float; flow: (2, H, W); mask: (H, W) -> the same, transformed.
+    """
+    h, w = current.shape
+    if subgoal.shape != (h, w) or flow.shape != (2, h, w) or mask.shape != (h, w):
+        raise ValueError(f"expected current/subgoal/mask (H, W) and flow (2, H, W); got {current.shape}, "
+                         f"{subgoal.shape}, {flow.shape}, {mask.shape}")
+    affine = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(angle_deg), 1.0)
+    affine[:, 2] += np.asarray(shift_px, dtype=np.float64)
+
+    def warp(image, interpolation):
+        return cv2.warpAffine(np.ascontiguousarray(image, dtype=np.float32), affine, (w, h), flags=interpolation,
+                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
+
+    new_mask = warp(mask.astype(np.float32), cv2.INTER_NEAREST) > 0.5
+    moved_flow = np.stack([warp(flow[0], cv2.INTER_NEAREST), warp(flow[1], cv2.INTER_NEAREST)])
+    new_flow = np.einsum("ij,jhw->ihw", affine[:, :2], moved_flow).astype(np.float32) * new_mask
+    return (warp(current, cv2.INTER_LINEAR), warp(subgoal, cv2.INTER_LINEAR), new_flow, new_mask.astype(mask.dtype))

@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+import torch
+
+from defnet_core.config import ConfigError
+from defnet_core.models.flownet import (FlowNet, FlowNetConfig, augment_flow_sample, draw_flow_augmentation,
+                                        masked_epe_loss)
+
+TINY = FlowNetConfig(image_size=72, widths=(4, 4, 8, 8, 8))
+
+
+def test_shapes_at_tiny_width_and_full_size():
+    assert FlowNet(TINY)(torch.rand(2, 2, 72, 72) * 0.03).shape == (2, 2, 72, 72)
+    tiny_200 = FlowNet(FlowNetConfig(widths=(2, 2, 2, 2, 2)))
+    assert tiny_200(torch.rand(1, 2, 200, 200) * 0.03).shape == (1, 2, 200, 200)
+    with pytest.raises(ValueError, match=r"\(B, 2, 72, 72\)"):
+        FlowNet(TINY)(torch.zeros(1, 2, 64, 64))
+    with pytest.raises(ConfigError, match="image_size"):
+        FlowNetConfig(image_size=128)
+    with pytest.raises(ConfigError, match="widths"):
+        FlowNetConfig(widths=(8, 16, 32))
+
+
+def test_masked_epe_by_hand_on_2x2():
+    target = torch.zeros(1, 2, 2, 2)
+    target[0, :, 0, 0] = torch.tensor([3.0, 4.0])  # masked pixel, prediction 0: error 5
+    target[0, :, 0, 1] = torch.tensor([1.0, 0.0])  # masked pixel, prediction (1, 1): error 1
+    pred = torch.zeros(1, 2, 2, 2)
+    pred[0, :, 0, 1] = torch.tensor([1.0, 1.0])
+    pred[0, :, 1, 1] = torch.tensor([100.0, 100.0])  # off the mask: ignored
+    mask = torch.tensor([[[1.0, 1.0], [0.0, 0.0]]])
+    assert float(masked_epe_loss(pred, target, mask)) == pytest.approx((5.0 + 1.0) / 2)
+    # batch mean of per-image means
+    two = masked_epe_loss(torch.cat([pred, target]), torch.cat([target, target]), torch.cat([mask, mask]))
+    assert float(two) == pytest.approx(1.5)
+    with pytest.raises(ValueError, match="empty flow mask"):
+        masked_epe_loss(pred, target, torch.zeros(1, 2, 2))
+
+
+def _translated_pair(size: int, shift: tuple[int, int]):
+    """A 'cloth' square moved by shift = (du, dv) pixels, its flow and mask."""
+    current = np.zeros((size, size), np.float32)
+    current[20:40, 15:35] = 0.01
+    du, dv = shift
+    goal = np.roll(np.roll(current, dv, axis=0), du, axis=1)
+    mask = current > 0
+    flow = np.zeros((2, size, size), np.float32)
+    flow[0][mask], flow[1][mask] = du, dv
+    return current, goal, flow, mask
+
+
+def test_tiny_flownet_overfits_one_translation():
+    current, goal, flow, mask = _translated_pair(72, (6, -4))
+    x = torch.from_numpy(np.stack([current, goal]))[None]
+    target, m = torch.from_numpy(flow)[None], torch.from_numpy(mask.astype(np.float32))[None]
+    net = FlowNet(TINY)
+    optimiser = torch.optim.Adam(net.parameters(), lr=3e-3)
+    losses = []
+    for _ in range(60):
+        loss = masked_epe_loss(net(x), target, m)
+        optimiser.zero_grad()
+        loss.backward()
+        optimiser.step()
+        losses.append(loss.item())
+    # training-mode EPE (batch statistics: with one sample the running BN statistics lag behind)
+    with torch.no_grad():
+        final = masked_epe_loss(net(x), target, m).item()
+    assert final < losses[0] / 10, (losses[0], final)
+
+
+def test_augmentation_keeps_flow_consistent():
+    current, goal, flow, mask = _translated_pair(72, (6, -4))
+    new_current, new_goal, new_flow, new_mask = augment_flow_sample(current, goal, flow, mask, angle_deg=90.0,
+                                                                    shift_px=(2.0, -3.0))
+    # the mask moves with the cloth; flow (6, -4) turned by the same rotation: cv2's +90 deg is
+    # counter-clockwise on screen, so with v pointing down (u, v) -> (v, -u) = (-4, -6)
+    assert new_mask.sum() == mask.sum()
+    np.testing.assert_allclose(new_flow[:, new_mask], np.array([[-4.0], [-6.0]]) * np.ones((1, mask.sum())), atol=1e-5)
+    assert np.all(new_flow[:, ~new_mask] == 0)
+    # every moved pre-action cloth pixel plus its moved flow lands on cloth in the moved goal image
+    vs, us = np.nonzero(new_mask)
+    end_u, end_v = us + new_flow[0, vs, us], vs + new_flow[1, vs, us]
+    assert np.all(new_goal[np.round(end_v).astype(int), np.round(end_u).astype(int)] > 0.005)
+    assert new_current[new_mask].min() > 0.005
+
+
+def test_augmentation_small_rotation_and_shift_on_a_point():
+    size = 72
+    current = np.zeros((size, size), np.float32)
+    mask = np.zeros((size, size), bool)
+    mask[30, 40] = True
+    flow = np.zeros((2, size, size), np.float32)
+    flow[:, 30, 40] = (5.0, 0.0)
+    _, _, new_flow, new_mask = augment_flow_sample(current, current, flow, mask, angle_deg=0.0, shift_px=(3.0, 2.0))
+    assert new_mask[32, 43] and new_mask.sum() == 1
+    np.testing.assert_allclose(new_flow[:, 32, 43], (5.0, 0.0))
+
+
+def test_augmentation_draws_within_fabricflownet_ranges():
+    rng = np.random.default_rng(0)
+    draws = [draw_flow_augmentation(rng) for _ in range(2000)]
+    applied = [d for d in draws if d is not None]
+    assert 0.87 < len(applied) / len(draws) < 0.93  # p = 0.9
+    assert max(abs(angle) for angle, _ in applied) <= 5.0
+    assert max(max(abs(du), abs(dv)) for _, (du, dv) in applied) <= 5.0
+    assert draw_flow_augmentation(rng, probability=0.0) is None
