@@ -38,6 +38,10 @@ def _bench(args) -> int:
         from sim_bridge.bench import bench_sim
 
         figures = bench_sim(grid=args.grid, n_actions=args.actions, seed=args.seed)
+    elif args.what == "robot":
+        from defnet_core.robot.bench import bench_robot
+
+        figures = bench_robot(n=args.targets, seed=args.seed)
     else:  # argparse restricts the choices
         raise AssertionError(args.what)
     if args.json:
@@ -45,6 +49,23 @@ def _bench(args) -> int:
     else:
         for key, value in figures.items():
             print(f"{key:32s} {value}")
+    return 0
+
+
+def _generate(args) -> int:
+    import dataclasses
+    import logging
+
+    from defnet_core.config import load_config
+    from defnet_core.data.generate import GenerationConfig, generate
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    config = load_config(GenerationConfig, args.config) if args.config else GenerationConfig()
+    overrides = {key: value for key, value in (("episodes_per_shard", args.episodes_per_shard), ("grid", args.grid))
+                 if value is not None}
+    config = dataclasses.replace(config, **overrides)
+    paths = generate(args.out, args.shards, config, seed=args.seed, workers=args.workers, ray_address=args.ray)
+    print(f"{len(paths)} complete shard(s) in {args.out}")
     return 0
 
 
@@ -74,11 +95,23 @@ def build_parser() -> argparse.ArgumentParser:
         verb.add_argument("--out", default=default_out, help=f"folder for the pictures (default: {default_out})")
         verb.set_defaults(run=_sim_fold if name == "sim-fold" else _demo)
 
+    generate = verbs.add_parser("generate", help="generate training episodes in the simulator (HDF5 shards)")
+    generate.add_argument("--out", required=True, help="folder of the shards (a rerun resumes: complete shards are kept)")
+    generate.add_argument("--shards", type=int, required=True, help="number of shards")
+    generate.add_argument("--episodes-per-shard", type=int, default=None, help="episodes in each shard (default 8)")
+    generate.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
+    generate.add_argument("--seed", type=int, default=0, help="base seed; every episode's seed derives from it")
+    generate.add_argument("--workers", type=int, default=1, help="worker processes")
+    generate.add_argument("--ray", metavar="ADDRESS", default=None, help="run the shards on a Ray cluster (optional dependency)")
+    generate.add_argument("--config", default=None, help="YAML file of GenerationConfig fields")
+    generate.set_defaults(run=_generate)
+
     bench = verbs.add_parser("bench", help="print benchmark figures")
-    bench.add_argument("what", choices=["sim"])
+    bench.add_argument("what", choices=["sim", "robot"])
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bench.add_argument("--grid", type=int, default=25)
-    bench.add_argument("--actions", type=int, default=8, help="pick-and-places to time")
+    bench.add_argument("--actions", type=int, default=8, help="sim: pick-and-places to time")
+    bench.add_argument("--targets", type=int, default=1000, help="robot: random IK targets")
     bench.add_argument("--seed", type=int, default=0)
     bench.set_defaults(run=_bench)
     return parser
