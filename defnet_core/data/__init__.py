@@ -1,0 +1,1 @@
+"""Training data: the HDF5 shard format, ground-truth flow, augmentation and torch datasets."""
