@@ -20,8 +20,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import cv2
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -142,43 +140,3 @@ def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
         raise ValueError(f"empty flow mask in batch item(s) {torch.nonzero(counts == 0).flatten().tolist()}")
     per_pixel = torch.linalg.vector_norm(target - pred * mask, dim=1)  # (B, H, W)
     return (per_pixel.flatten(1).sum(dim=1) / counts).mean()
-
-
-def draw_flow_augmentation(rng: np.random.Generator, probability: float = 0.9, max_angle_deg: float = 5.0,
-                           max_shift_px: float = 5.0) -> tuple[float, tuple[float, float]] | None:
-    """FabricFlowNet's draw: with ``probability``, an angle in +-max_angle_deg and a shift in
-    +-max_shift_px per axis (uniform); None means "leave this sample as it is"."""
-    if rng.random() >= probability:
-        return None
-    angle = float(rng.uniform(-max_angle_deg, max_angle_deg))
-    du, dv = rng.uniform(-max_shift_px, max_shift_px, size=2)
-    return angle, (float(du), float(dv))
-
-
-def augment_flow_sample(current: np.ndarray, subgoal: np.ndarray, flow: np.ndarray, mask: np.ndarray,
-                        angle_deg: float, shift_px: tuple[float, float]):
-    """Rotate (about the image centre) and shift one training sample, keeping the flow consistent.
-
-    FabricFlowNet's augmentation (REFERENCE.md: +-5 deg, +-5 px, p = 0.9; the caller draws them).
-    Every image moves by the same affine map p' = A p + t on pixel coordinates (u, v); a flow vector
-    is a displacement, so it becomes A f, and it moves with its pre-action pixel. Images are
-    resampled bilinearly; flow and mask by nearest neighbour, so a flow value is never blended
-    with the zeros off the cloth. Pixels that come from outside the image are 0 (bare table).
-
-    current, subgoal: (H, W) float; flow: (2, H, W); mask: (H, W) -> the same, transformed.
-    """
-    h, w = current.shape
-    if subgoal.shape != (h, w) or flow.shape != (2, h, w) or mask.shape != (h, w):
-        raise ValueError(f"expected current/subgoal/mask (H, W) and flow (2, H, W); got {current.shape}, "
-                         f"{subgoal.shape}, {flow.shape}, {mask.shape}")
-    affine = cv2.getRotationMatrix2D(((w - 1) / 2.0, (h - 1) / 2.0), float(angle_deg), 1.0)
-    affine[:, 2] += np.asarray(shift_px, dtype=np.float64)
-
-    def warp(image, interpolation):
-        return cv2.warpAffine(np.ascontiguousarray(image, dtype=np.float32), affine, (w, h), flags=interpolation,
-                              borderMode=cv2.BORDER_CONSTANT, borderValue=0.0)
-
-    new_mask = warp(mask.astype(np.float32), cv2.INTER_NEAREST) > 0.5
-    moved_flow = np.stack([warp(flow[0], cv2.INTER_NEAREST), warp(flow[1], cv2.INTER_NEAREST)])
-    new_flow = np.einsum("ij,jhw->ihw", affine[:, :2], moved_flow).astype(np.float32) * new_mask
-    return (warp(current, cv2.INTER_LINEAR), warp(subgoal, cv2.INTER_LINEAR), new_flow, new_mask.astype(mask.dtype))

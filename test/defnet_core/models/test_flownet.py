@@ -3,8 +3,7 @@ import pytest
 import torch
 
 from defnet_core.config import ConfigError
-from defnet_core.models.flownet import (FlowNet, FlowNetConfig, augment_flow_sample, draw_flow_augmentation,
-                                        masked_epe_loss)
+from defnet_core.models.flownet import FlowNet, FlowNetConfig, masked_epe_loss
 
 TINY = FlowNetConfig(image_size=72, widths=(4, 4, 8, 8, 8))
 
@@ -66,41 +65,3 @@ def test_tiny_flownet_overfits_one_translation():
     with torch.no_grad():
         final = masked_epe_loss(net(x), target, m).item()
     assert final < losses[0] / 10, (losses[0], final)
-
-
-def test_augmentation_keeps_flow_consistent():
-    current, goal, flow, mask = _translated_pair(72, (6, -4))
-    new_current, new_goal, new_flow, new_mask = augment_flow_sample(current, goal, flow, mask, angle_deg=90.0,
-                                                                    shift_px=(2.0, -3.0))
-    # the mask moves with the cloth; flow (6, -4) turned by the same rotation: cv2's +90 deg is
-    # counter-clockwise on screen, so with v pointing down (u, v) -> (v, -u) = (-4, -6)
-    assert new_mask.sum() == mask.sum()
-    np.testing.assert_allclose(new_flow[:, new_mask], np.array([[-4.0], [-6.0]]) * np.ones((1, mask.sum())), atol=1e-5)
-    assert np.all(new_flow[:, ~new_mask] == 0)
-    # every moved pre-action cloth pixel plus its moved flow lands on cloth in the moved goal image
-    vs, us = np.nonzero(new_mask)
-    end_u, end_v = us + new_flow[0, vs, us], vs + new_flow[1, vs, us]
-    assert np.all(new_goal[np.round(end_v).astype(int), np.round(end_u).astype(int)] > 0.005)
-    assert new_current[new_mask].min() > 0.005
-
-
-def test_augmentation_small_rotation_and_shift_on_a_point():
-    size = 72
-    current = np.zeros((size, size), np.float32)
-    mask = np.zeros((size, size), bool)
-    mask[30, 40] = True
-    flow = np.zeros((2, size, size), np.float32)
-    flow[:, 30, 40] = (5.0, 0.0)
-    _, _, new_flow, new_mask = augment_flow_sample(current, current, flow, mask, angle_deg=0.0, shift_px=(3.0, 2.0))
-    assert new_mask[32, 43] and new_mask.sum() == 1
-    np.testing.assert_allclose(new_flow[:, 32, 43], (5.0, 0.0))
-
-
-def test_augmentation_draws_within_fabricflownet_ranges():
-    rng = np.random.default_rng(0)
-    draws = [draw_flow_augmentation(rng) for _ in range(2000)]
-    applied = [d for d in draws if d is not None]
-    assert 0.87 < len(applied) / len(draws) < 0.93  # p = 0.9
-    assert max(abs(angle) for angle, _ in applied) <= 5.0
-    assert max(max(abs(du), abs(dv)) for _, (du, dv) in applied) <= 5.0
-    assert draw_flow_augmentation(rng, probability=0.0) is None
