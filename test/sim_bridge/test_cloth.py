@@ -195,7 +195,8 @@ def test_bad_picks_and_poses_raise_errors_naming_the_value(sim):
     assert issubclass(PickOutsideCloth, ValueError) and issubclass(OutsideWorkspace, ValueError)
 
 
-def test_exploding_velocity_raises_simulation_unstable(sim):
+def test_exploding_velocity_raises_simulation_unstable(sim, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its instability warning to ./MUJOCO_LOG.TXT
     sim.reset(0)
     sim.data.qvel[:3] = [500.0, 0.0, 0.0]
     with pytest.raises(SimulationUnstable, match=r"sim time .* max vertex speed"):
