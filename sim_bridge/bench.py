@@ -73,3 +73,27 @@ def bench_sim(grid: int = 25, n_actions: int = 6, seed: int = 0, config: SimConf
         "corner_fold_error_mm": statistics.mean(errors_mm["corner"]),
         "diagonal_fold_error_mm": statistics.mean(errors_mm["diagonal"]),
     }
+
+
+def bench_observation(n_frames: int = 20, grid: int = 25, seed: int = 0) -> dict:
+    """Cost of one observation of the simulated cell: the Kinect's depth render (with noise), its
+    colour render, and the height map made from the depth (the same code as for the real Kinect)."""
+    from sim_bridge.cell import SimCell
+    from sim_bridge.oracle import sim_config_for
+
+    cell = SimCell(sim_config_for(grid), seed=seed)
+    try:
+        timings = {"depth_render_ms": [], "color_render_ms": [], "height_map_ms": []}
+        for _ in range(n_frames):
+            started = time.perf_counter()
+            depth = cell.kinect.render_depth()
+            timings["depth_render_ms"].append(1e3 * (time.perf_counter() - started))
+            started = time.perf_counter()
+            cell.kinect.render_color()
+            timings["color_render_ms"].append(1e3 * (time.perf_counter() - started))
+            started = time.perf_counter()
+            cell.height_mapper(depth)
+            timings["height_map_ms"].append(1e3 * (time.perf_counter() - started))
+    finally:
+        cell.close()
+    return {f"{name}_median": statistics.median(values) for name, values in timings.items()}

@@ -1,0 +1,33 @@
+# Parameters of the ROS 2 nodes (ROS params-file format: one top-level section per node). Pass with
+# `--ros-args --params-file config/nodes.yaml`; the values here are also the nodes' defaults. Every
+# parameter is declared with a description and range (see each node's module docstring for its
+# topics). File names are looked up in config/ (defnet_core.config.resolve_config_path).
+
+sim_cloth:                      # sim_bridge/ros_node.py: the simulated cell standing in for the drivers
+  ros__parameters:
+    use_sim_time: false         # must stay false: sim_cloth publishes /clock
+    grid: 0                     # towel vertices per side; 0 = sim_file's (25)
+    seed: 0                     # the first towel, and every /sim_cloth/reset (set it, then call reset)
+    sim_file: sim.yaml
+    camera_file: camera.yaml
+    workspace_file: workspace.yaml
+    robot_file: robot.yaml      # kinematics + TCP offset: the sim gripper is put at FK(joints)
+    real_time_factor: 0.0       # sim s per wall s (idle: 0 = 1); while something moves 0 = as fast as the CPU allows
+    joint_state_rate_hz: 125.0  # /joint_states and /clock, per sim second while moving
+    idle_rate_hz: 50.0          # /joint_states and /clock, per wall second while nothing moves
+    camera_rate_hz: 5.0         # Kinect frames per wall second while the arm is still
+    camera_moving_rate_hz: 0.0  # Kinect frames per sim second while the arm moves (0 = none)
+    publish_color: true         # also render /kinect2/qhd/image_color_rect (the dearer render)
+    particles_rate_hz: 5.0      # /sim/particles per wall second
+    gripper_motion_s: 0.5       # sim s from a gripper command to its settled state
+
+ur5_driver:                     # defnet_ros/ur5_driver.py: pick-and-place requests -> arm + gripper
+  ros__parameters:
+    use_sim_time: false         # true on the simulated cell (every wait then runs on /clock)
+    backend: topic              # topic (trajectory controller + /joint_states) or rtde (ur_rtde servoJ)
+    gripper: topic              # topic (/pge50/command, /pge50/state) or modbus (PGE-50-26 over RS-485)
+    robot_file: robot.yaml      # limits, TCP offset, motion, safety box, back-end and gripper settings
+    workspace_file: workspace.yaml
+    camera_file: camera.yaml    # the Kinect's mount, for requests in its optical frame
+    gripper_timeout_s: 3.0      # topic gripper: a command must settle within this (node clock)
+    diagnostics_period_s: 1.0   # /diagnostics, wall time
