@@ -413,6 +413,10 @@ class HeightMapper:
             height[holes] = lowest[holes]
             observed = observed | holes
 
+        # A 3x3 median removes the salt-and-pepper of single noisy samples (a flat towel's ~8 mm
+        # top sits only ~2.5 sigma above the 5.5 mm threshold, so ~2 % of its pixels would drop out
+        # of the mask) while keeping the towel's edges where they are.
+        height = np.where(observed, cv2.medianBlur(height, 3), np.float32(0.0))
         cloth = height > self.mask_threshold_m
         height[~cloth] = 0.0
         return HeightMapObservation(height=height, mask=cloth.astype(np.uint8) * 255, observed=observed)

@@ -222,3 +222,14 @@ def test_camera_yaml_typos_and_bad_values_name_the_key():
     data = load_yaml("camera.yaml")
     data["height_map"]["mask_threshold_m"] = 0.004
     assert from_dict(KinectConfig, data, "camera.yaml").mask_threshold_m == 0.004
+
+
+def test_a_flat_towel_under_sensor_noise_is_masked_whole():
+    # a towel's top ~7.5 mm above the table is only 2 sigma of 1 mm noise above the 5.5 mm threshold:
+    # without the median filter ~2 % of its pixels fall out of the mask, with it none should
+    workspace = WorkspaceConfig()
+    extrinsics = CameraExtrinsics.from_position_quaternion([0.45, 0.0, 0.9], LOOK_DOWN_XYZW)
+    depth_m = plane_depth_m(KINECT_SD, extrinsics, workspace, 0.0075)
+    noisy = depth_m + np.random.default_rng(1).normal(0.0, 0.001, depth_m.shape)
+    observation = HeightMapper(KINECT_SD, extrinsics, workspace, 0.0055)(noisy)
+    assert np.count_nonzero(observation.mask) >= 0.999 * observation.mask.size
