@@ -27,10 +27,19 @@ log = logging.getLogger(__name__)
 CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 EDGE_MIDPOINTS = np.array([[0.5, 0.0], [1.0, 0.5], [0.5, 1.0], [0.0, 0.5]])
 CENTRE = np.array([0.5, 0.5])
-# The fold primitives: name -> how (pick, place) is drawn (see _draw_fold). Corner folds dominate,
-# as in the goal library; edge folds and random on-cloth moves widen the covered states.
+# The fold primitives: name -> how (pick, place) is drawn (see _draw_fold).
 PRIMITIVES = ("corner_to_centre", "corner_to_opposite_corner", "corner_to_edge_midpoint",
               "corner_to_adjacent_corner", "edge_to_opposite_edge", "random_on_cloth")
+# An episode follows one theme, which weights the primitives of its folds (PRIMITIVES' order; a
+# theme lists the first fold's weights, then every later fold's). The Latent Space Roadmap needs
+# the states of multi-fold sequences to recur across episodes to cluster them (LSR-v2), so most
+# episodes keep to two families of fold tasks (corners folded in; a triangle folded further), and a
+# share mixes every primitive to widen the covered states.
+THEMES = {
+    "corners_in": ((1, 0, 0, 0, 0, 0), (1, 0, 0, 0, 0, 0)),
+    "triangle": ((0, 1, 0, 0, 0, 0), (1, 1, 0, 0, 0, 0)),
+    "mixed": ((4, 2, 1, 1, 1, 1), (4, 2, 1, 1, 1, 1)),
+}
 
 
 @dataclass(frozen=True)
@@ -38,7 +47,7 @@ class GenerationConfig:
     episodes_per_shard: int = 8
     min_folds: int = 1
     max_folds: int = 4
-    primitive_weights: tuple[float, ...] = (0.4, 0.2, 0.1, 0.1, 0.1, 0.1)  # in PRIMITIVES' order
+    theme_weights: tuple[float, ...] = (0.45, 0.3, 0.25)  # in THEMES' order
     pick_noise: float = 0.02      # std of the pick, cloth-normalised (0.02 = 6 mm on a 0.30 m towel)
     place_noise: float = 0.04     # std of the place, cloth-normalised
     no_action_pairs: bool = True
@@ -51,18 +60,24 @@ class GenerationConfig:
         require(isinstance(self.min_folds, int) and isinstance(self.max_folds, int)
                 and 1 <= self.min_folds <= self.max_folds <= 8,
                 f"need 1 <= min_folds <= max_folds <= 8, got {self.min_folds!r}, {self.max_folds!r}")
-        require(len(self.primitive_weights) == len(PRIMITIVES) and all(w >= 0 for w in self.primitive_weights)
-                and sum(self.primitive_weights) > 0,
-                f"primitive_weights must be {len(PRIMITIVES)} weights >= 0 for {PRIMITIVES}, got {self.primitive_weights!r}")
+        require(len(self.theme_weights) == len(THEMES) and all(w >= 0 for w in self.theme_weights)
+                and sum(self.theme_weights) > 0,
+                f"theme_weights must be {len(THEMES)} weights >= 0 for {tuple(THEMES)}, got {self.theme_weights!r}")
         require(0.0 <= self.pick_noise <= 0.2, f"pick_noise must be in [0, 0.2], got {self.pick_noise!r}")
         require(0.0 <= self.place_noise <= 0.2, f"place_noise must be in [0, 0.2], got {self.place_noise!r}")
         require(self.grid is None or (isinstance(self.grid, int) and 3 <= self.grid <= 64),
                 f"grid must be None or an int in [3, 64], got {self.grid!r}")
 
 
-def _draw_fold(rng: np.random.Generator, config: GenerationConfig, used_corners: set[int]) -> tuple[np.ndarray, np.ndarray, int | None]:
-    """(pick, place, corner index or None) in cloth-normalised coordinates, before noise."""
-    weights = np.asarray(config.primitive_weights, dtype=np.float64)
+def _draw_theme(rng: np.random.Generator, config: GenerationConfig) -> str:
+    weights = np.asarray(config.theme_weights, dtype=np.float64)
+    return list(THEMES)[rng.choice(len(THEMES), p=weights / weights.sum())]
+
+
+def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tuple[np.ndarray, np.ndarray, int | None]:
+    """(pick, place, corner index or None) in cloth-normalised coordinates, before noise; a corner
+    fold takes a corner not folded yet while there is one."""
+    weights = np.asarray(weights, dtype=np.float64)
     name = PRIMITIVES[rng.choice(len(PRIMITIVES), p=weights / weights.sum())]
     free = [c for c in range(4) if c not in used_corners] or list(range(4))
     corner = int(rng.choice(free))
@@ -115,13 +130,14 @@ def run_episode(cell, config: GenerationConfig, base_seed: int, episode: int) ->
                                       action_px=action_px, action_m=action_m, episode=episode, step=step))
 
     n_folds = int(rng.integers(config.min_folds, config.max_folds + 1))
+    first_weights, later_weights = THEMES[_draw_theme(rng, config)]
     for step in range(n_folds):
         before = (height, mask, particles)
         if config.no_action_pairs:  # the same state seen again: only the sensor noise differs
             again = _observation(cell)
             record(step, before, (*again, particles), particles[0, :2], particles[0, :2])
         for _ in range(config.max_redraws):
-            pick_st, place_st, corner = _draw_fold(rng, config, used_corners)
+            pick_st, place_st, corner = _draw_fold(rng, first_weights if step == 0 else later_weights, used_corners)
             fold = Fold(pick=tuple(np.clip(pick_st + rng.normal(0.0, config.pick_noise, 2), 0.0, 1.0)),
                         place=tuple(place_st + rng.normal(0.0, config.place_noise, 2)))
             pick, place = fold_action(cell.sim, fold)

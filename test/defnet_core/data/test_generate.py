@@ -1,0 +1,57 @@
+"""`defnet generate` on a small towel: real episodes, resumable, reproducible."""
+
+import numpy as np
+import pytest
+
+from defnet_core.data.generate import THEMES, GenerationConfig, _draw_fold, episode_seed, generate
+from defnet_core.data.shards import ShardError, ShardReader, scan_shards
+
+CONFIG = GenerationConfig(episodes_per_shard=2, grid=9, max_folds=2)
+
+
+@pytest.fixture(scope="module")
+def folder(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("generated")
+    generate(folder, 1, CONFIG, seed=3, progress=False)
+    return folder
+
+
+def test_episodes_hold_action_and_no_action_pairs(folder):
+    (path,), bad = scan_shards(folder)
+    assert bad == []
+    shard = ShardReader(path)
+    flags, steps = shard.read("action_flag"), shard.read("step")
+    # each fold is preceded by a no-action pair of the same state (flag 0), then the fold (flag 1)
+    assert set(np.unique(shard.read("episode"))) == {0, 1}
+    assert list(flags) == [0, 1] * (len(flags) // 2)
+    no_action = flags == 0
+    np.testing.assert_array_equal(shard.read("particles_before")[no_action], shard.read("particles_after")[no_action])
+    moved = np.linalg.norm(shard.read("particles_after")[~no_action] - shard.read("particles_before")[~no_action], axis=2)
+    assert (moved.max(axis=1) > 0.05).all()  # a fold moves a corner by many centimetres
+    assert steps.max() <= CONFIG.max_folds - 1
+    assert shard.info.seed == 3
+
+
+def test_rerun_resumes_and_episodes_are_reproducible(folder, tmp_path):
+    path = folder / "shard_00000.h5"
+    written = path.stat().st_mtime_ns
+    generate(folder, 1, CONFIG, seed=3, progress=False)
+    assert path.stat().st_mtime_ns == written  # the complete shard was kept, not rewritten
+    generate(tmp_path, 1, CONFIG, seed=3, progress=False)
+    np.testing.assert_array_equal(ShardReader(tmp_path / "shard_00000.h5").read("particles_after"),
+                                  ShardReader(path).read("particles_after"))
+    assert episode_seed(3, 0) != episode_seed(3, 1) and episode_seed(3, 0) == episode_seed(3, 0)
+
+
+def test_corner_folds_take_free_corners_first():
+    rng = np.random.default_rng(0)
+    corners_in = THEMES["corners_in"][0]
+    picks = {tuple(_draw_fold(rng, corners_in, {0, 1, 2})[0]) for _ in range(20)}
+    assert picks == {(0.0, 1.0)}
+
+
+def test_bad_config_and_missing_ray_are_clear_errors(tmp_path):
+    with pytest.raises(ValueError, match="max_folds"):
+        GenerationConfig(min_folds=3, max_folds=2)
+    with pytest.raises(ShardError, match="--ray needs the optional dependency ray"):
+        generate(tmp_path, 1, CONFIG, ray_address="127.0.0.1:6379", progress=False)
