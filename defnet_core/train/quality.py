@@ -1,0 +1,194 @@
+"""Held-out quality of a trained model folder (issue 3, item 11), on the folder's validation split.
+
+- FlowNet: mean end-point error in pixels on the cloth pixels (the masked EPE of the loss, per
+  action pair, averaged over the validation action pairs), no augmentation.
+- PickNet: on the ground-truth flow, the pick as the policy takes it (argmax cell snapped to the
+  nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
+  mean and median distance in pixels and the share within 10 px.
+- Plans: for every validation episode with states s_0 .. s_n (s_0 the flat start, s_k the state
+  after k folds), the roadmap's plan from the latent of s_0 to that of s_k; its length (hops) is
+  right when it is k. Reported overall and by k (the goal tiers are 1-4 folds).
+- Sub-goals: for every plan of the right length, the decoded node i (i = 1 .. k) against the true
+  mask of s_i: IoU of the decoded height map thresholded at the observation's mask threshold
+  (perception: cloth = height above it) with the recorded mask.
+
+The split is the one recorded in model.yaml: episodes no part was trained on.
+"""
+
+from __future__ import annotations
+
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from defnet_core.data.datasets import FlowDataset, PickDataset, TransitionIndex, split_by_episode
+from defnet_core.data.shards import ShardReader
+from defnet_core.lsr import NoPathError, Roadmap
+from defnet_core.metrics import mask_iou
+from defnet_core.models.checkpoint import load_model
+from defnet_core.models.flownet import masked_epe_loss
+from defnet_core.models.picknet import pick_and_place_from_flow
+from defnet_core.train.encode import load_vae
+from defnet_core.train.flownet import check_image_size
+from defnet_core.train.loop import resolve_device
+from defnet_core.train.model_dir import ROADMAP_FILE, TrainingError, load_index, part_path, read_column, recorded_split
+
+PICK_WITHIN_PX = 10.0  # issue 3's target: picks within 10 px
+
+
+@dataclass
+class EpisodeStates:
+    """The states an episode passed through: ``heights`` (n+1, H, W) metres, ``masks`` (n+1, H, W) bool;
+    state 0 is the start, state k the state after k folds."""
+
+    episode: int
+    heights: np.ndarray
+    masks: np.ndarray
+
+    @property
+    def n_folds(self) -> int:
+        return len(self.heights) - 1
+
+
+def episode_states(index: TransitionIndex) -> list[EpisodeStates]:
+    """The state sequences of the episodes of ``index``, from their action pairs in step order
+    (an action pair's before-state is its predecessor's after-state). Episodes without action pairs
+    or whose steps have a gap (a fold the generator dropped) are left out."""
+    actions = index.actions_only()
+    steps = read_column(actions, "step")
+    episodes = []
+    for episode in np.unique(actions.episode):
+        rows = np.flatnonzero(actions.episode == episode)
+        rows = rows[np.argsort(steps[rows])]
+        if not np.array_equal(steps[rows], np.arange(len(rows))):
+            continue
+        heights, masks = [], []
+        for position, item in enumerate(rows):
+            with ShardReader(actions.shard_paths[actions.shard[item]]) as reader:
+                row = int(actions.row[item])
+                if position == 0:
+                    heights.append(reader.read("obs_before", row))
+                    masks.append(reader.read("mask_before", row))
+                heights.append(reader.read("obs_after", row))
+                masks.append(reader.read("mask_after", row))
+        episodes.append(EpisodeStates(int(episode), np.asarray(heights, dtype=np.float32), np.asarray(masks, dtype=bool)))
+    return episodes
+
+
+@torch.no_grad()
+def flow_epe_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, batch_size: int = 32) -> float:
+    """Mean over the samples of the masked end-point error (px) of ``predict(batch) -> flow`` on the
+    ``input`` / ``flow`` / ``mask`` samples of a FlowDataset."""
+    total, count = 0.0, 0
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        total += float(masked_epe_loss(predict(batch), batch["flow"], batch["mask"])) * len(batch["flow"])
+        count += len(batch["flow"])
+    return total / count
+
+
+def pick_error_summary(pred_uv, true_uv, within_px: float = PICK_WITHIN_PX) -> dict:
+    """Mean and median pixel distance between predicted and true picks, and the share within ``within_px``."""
+    pred_uv, true_uv = np.asarray(pred_uv, dtype=np.float64), np.asarray(true_uv, dtype=np.float64)
+    if pred_uv.shape != true_uv.shape or pred_uv.ndim != 2 or pred_uv.shape[1] != 2 or len(pred_uv) == 0:
+        raise ValueError(f"picks must be two (N, 2) arrays with N > 0, got {pred_uv.shape} and {true_uv.shape}")
+    errors = np.linalg.norm(pred_uv - true_uv, axis=1)
+    return {"pick_error_px_mean": float(errors.mean()), "pick_error_px_median": float(np.median(errors)),
+            f"pick_within_{within_px:g}px": float(np.mean(errors <= within_px))}
+
+
+@torch.no_grad()
+def predicted_picks(picknet, dataset: PickDataset, cloth_masks: np.ndarray, batch_size: int = 32) -> np.ndarray:
+    """(N, 2) picks the policy would take from PickNet's logits on the samples' flow."""
+    picks = []
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        logits = picknet(batch["flow"])
+        for flow, logit in zip(batch["flow"], logits):
+            mask = cloth_masks[len(picks)].astype(bool)
+            picks.append(pick_and_place_from_flow(flow, logit, mask, min_action_px=0.0, config=picknet.config).pick_uv)
+    return np.asarray(picks, dtype=np.float64)
+
+
+def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[np.ndarray], np.ndarray],
+                 roadmap: Roadmap, episodes: list[EpisodeStates], mask_threshold_m: float, seed: int = 0) -> dict:
+    """Plan length right and sub-goal IoU (see the module's docstring) for ``encode(heights (B, H, W))
+    -> latents (B, D)`` and ``decode(latents) -> heights (B, H, W)``."""
+    rng = np.random.default_rng(seed)
+    right_by_folds: dict[int, list[bool]] = defaultdict(list)
+    ious, no_path = [], 0
+    for states in episodes:
+        latents = encode(states.heights)
+        for k in range(1, states.n_folds + 1):
+            try:
+                plan = roadmap.plan(latents[0], latents[k], rng)
+            except NoPathError:
+                no_path += 1
+                right_by_folds[k].append(False)
+                continue
+            right = len(plan.chosen) - 1 == k
+            right_by_folds[k].append(right)
+            if right:
+                decoded = decode(plan.latents[1:])
+                ious += [mask_iou(decoded[i - 1] > mask_threshold_m, states.masks[i]) for i in range(1, k + 1)]
+    plans = sum(len(v) for v in right_by_folds.values())
+    return {
+        "plans": plans,
+        "plan_length_right": float(np.mean([r for v in right_by_folds.values() for r in v])) if plans else None,
+        "plan_length_right_by_folds": {k: float(np.mean(v)) for k, v in sorted(right_by_folds.items())},
+        "no_path": no_path,
+        "subgoals": len(ious),
+        "subgoal_iou": float(np.mean(ious)) if ious else None,
+    }
+
+
+def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None, batch_size: int = 32,
+                     device: str = "cpu", seed: int = 0) -> dict:
+    """The figures of item 11 for the model folder ``model_dir`` on the validation split of ``data_dir``.
+    ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig)."""
+    if mask_threshold_m is None:
+        from defnet_core.perception import KinectConfig
+
+        mask_threshold_m = KinectConfig.load().mask_threshold_m
+    torch_device = resolve_device(device)
+    split = recorded_split(model_dir)
+    index = load_index(data_dir)
+    _, val = split_by_episode(index, split.val_fraction, split.seed)
+    val_actions = val.actions_only()
+    if len(val_actions) == 0:
+        raise TrainingError(f"the validation split {split} of {str(data_dir)!r} holds no action pair to measure on")
+    data_size = index.workspace.image_size_px
+
+    flownet, _ = load_model(part_path(model_dir, "flownet"), "flownet")
+    picknet, _ = load_model(part_path(model_dir, "picknet"), "picknet")
+    check_image_size("flownet", flownet.config.image_size, data_size)
+    check_image_size("picknet", picknet.config.image_size, data_size)
+    vae = load_vae(model_dir, torch_device)
+    roadmap = Roadmap.load(Path(model_dir) / ROADMAP_FILE)
+    flownet = flownet.to(torch_device)  # PickNet stays on the CPU: the pick is taken from numpy arrays
+
+    figures = {"data": {"folder": str(data_dir), "split": {"val_fraction": split.val_fraction, "seed": split.seed},
+                        "val_episodes": int(len(np.unique(val.episode))), "val_transitions": len(val),
+                        "val_action_pairs": len(val_actions)},
+               "mask_threshold_m": mask_threshold_m}
+    figures["flownet_epe_px"] = flow_epe_px(lambda batch: flownet(batch["input"].to(torch_device)).cpu(),
+                                            FlowDataset(val, augment_config=None), batch_size)
+    picks_dataset = PickDataset(val, augment_config=None)
+    true_picks = read_column(val_actions, "action_px")[:, :2]
+    figures.update(pick_error_summary(predicted_picks(picknet, picks_dataset,
+                                                      read_column(val_actions, "mask_before"), batch_size), true_picks))
+
+    @torch.no_grad()
+    def encode(heights: np.ndarray) -> np.ndarray:
+        return vae.encode(torch.from_numpy(heights).to(torch_device))[0].double().cpu().numpy()
+
+    @torch.no_grad()
+    def decode(latents: np.ndarray) -> np.ndarray:
+        z = torch.as_tensor(latents, dtype=torch.float32, device=torch_device)
+        return vae.decode_to_height_maps(z, data_size).cpu().numpy()
+
+    figures.update(plan_quality(encode, decode, roadmap, episode_states(val), mask_threshold_m, seed))
+    return figures

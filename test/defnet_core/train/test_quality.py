@@ -1,0 +1,93 @@
+"""Held-out quality figures: hand-built cases with known answers, and the tiny trained folder."""
+
+import numpy as np
+import pytest
+import torch
+
+from defnet_core.data.datasets import FlowDataset, split_by_episode
+from defnet_core.data.shards import ShardReader
+from defnet_core.lsr import LSRConfig, build_roadmap
+from defnet_core.train.model_dir import load_index
+from defnet_core.train.quality import (EpisodeStates, episode_states, flow_epe_px, held_out_quality, pick_error_summary,
+                                       plan_quality)
+
+THRESHOLD = 0.0055
+
+
+@pytest.fixture(scope="module")
+def validation(tiny_data):
+    return split_by_episode(load_index(tiny_data), 0.3, 0)[1]
+
+
+def test_a_perfect_flow_has_zero_end_point_error_and_a_3_4_offset_five(validation):
+    dataset = FlowDataset(validation, augment_config=None)
+    assert flow_epe_px(lambda batch: batch["flow"], dataset, batch_size=3) == 0.0
+    offset = torch.tensor([3.0, 4.0])[None, :, None, None]
+    assert flow_epe_px(lambda batch: batch["flow"] + offset * batch["mask"][:, None], dataset) == pytest.approx(5.0)
+
+
+def test_pick_error_summary_by_hand():
+    summary = pick_error_summary([[0, 0], [3, 4], [20, 0]], [[0, 0], [0, 0], [0, 0]])
+    assert summary == pytest.approx({"pick_error_px_mean": 25 / 3, "pick_error_px_median": 5.0,
+                                     "pick_within_10px": 2 / 3})
+    with pytest.raises(ValueError, match=r"picks must be two \(N, 2\) arrays"):
+        pick_error_summary(np.zeros((2, 2)), np.zeros((3, 2)))
+
+
+def _constant_maps(values, size=8):
+    return np.asarray(values, dtype=np.float32)[:, None, None] * np.ones((1, size, size), dtype=np.float32)
+
+
+def test_plan_quality_on_a_hand_built_chain():
+    """States 0, 10, 20 (latent = mean height in mm) chained by action pairs, and 100 -> 110 apart."""
+    z0 = np.array([[0.0], [10.0], [100.0], [0.0], [10.0], [20.0]])
+    z1 = np.array([[10.0], [20.0], [110.0], [0.1], [10.1], [20.1]])
+    roadmap = build_roadmap(z0, z1, [1, 1, 1, 0, 0, 0], LSRConfig(tau=1.0))
+    assert roadmap.graph.number_of_nodes() == 5 and roadmap.num_components == 2
+
+    def encode(heights):
+        return heights.mean(axis=(1, 2))[:, None] * 1000.0
+
+    def decode(latents):
+        return _constant_maps(latents[:, 0] / 1000.0)
+
+    full, half = np.ones((8, 8), bool), np.zeros((8, 8), bool)
+    half[:4] = True
+    chain = EpisodeStates(0, _constant_maps([0.0, 0.01, 0.02]), np.stack([~full, half, full]))
+    skip = EpisodeStates(1, _constant_maps([0.0, 0.02]), np.stack([~full, full]))  # one fold, two hops: wrong
+    apart = EpisodeStates(2, _constant_maps([0.0, 0.11]), np.stack([~full, full]))  # no path
+    figures = plan_quality(encode, decode, roadmap, [chain, skip, apart], THRESHOLD)
+    assert figures["plans"] == 4 and figures["no_path"] == 1
+    assert figures["plan_length_right"] == 0.5
+    assert figures["plan_length_right_by_folds"] == pytest.approx({1: 1 / 3, 2: 1.0})
+    # the chain's sub-goals: k=1 -> [state 1: IoU 0.5]; k=2 -> [state 1: 0.5, state 2: 1.0]
+    assert figures["subgoals"] == 3 and figures["subgoal_iou"] == pytest.approx(2 / 3)
+
+
+def test_episode_states_follow_the_action_pairs(validation):
+    episodes = episode_states(validation)
+    actions = validation.actions_only()
+    assert sorted(e.episode for e in episodes) == sorted(np.unique(validation.episode).tolist())
+    assert sum(e.n_folds for e in episodes) == len(actions)
+    # state k (k >= 1, the after-state of fold k) is the before-state of fold k + 1
+    for item in range(len(actions)):
+        with ShardReader(actions.shard_paths[actions.shard[item]]) as reader:
+            row = int(actions.row[item])
+            step, before = int(reader.read("step", row)), reader.read("obs_before", row)
+        states = next(e for e in episodes if e.episode == actions.episode[item])
+        assert np.array_equal(states.heights[step], before.astype(np.float32))
+    for states in episodes:
+        assert states.heights.shape == (states.n_folds + 1, 200, 200) and states.masks.dtype == bool
+
+
+def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validation):
+    figures = held_out_quality(trained_folder, tiny_data)
+    assert figures["data"]["val_episodes"] == len(np.unique(validation.episode))
+    assert figures["data"]["val_action_pairs"] == len(validation.actions_only()) == 8
+    assert figures["mask_threshold_m"] == THRESHOLD  # config/camera.yaml: 5 sigma + half a quantisation step
+    assert figures["flownet_epe_px"] > 0
+    assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
+    assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
+    assert 0 <= figures["plan_length_right"] <= 1
+    assert set(figures["plan_length_right_by_folds"]) <= {1, 2, 3, 4}
+    assert figures["subgoal_iou"] is None or 0 <= figures["subgoal_iou"] <= 1
