@@ -35,13 +35,18 @@ def _sim_fold(args) -> int:
 
 def _bench(args) -> int:
     if args.what == "sim":
-        from sim_bridge.bench import bench_sim
+        from sim_bridge.bench import bench_observation, bench_sim
 
         figures = bench_sim(grid=args.grid, n_actions=args.actions, seed=args.seed)
+        figures.update(bench_observation(grid=args.grid, seed=args.seed))
     elif args.what == "robot":
         from defnet_core.robot.bench import bench_robot
 
         figures = bench_robot(n=args.targets, seed=args.seed)
+    elif args.what == "policy":
+        from defnet_core.bench_policy import bench_policy
+
+        figures = bench_policy(nodes=args.nodes, repeats=args.repeats, seed=args.seed)
     else:  # argparse restricts the choices
         raise AssertionError(args.what)
     if args.json:
@@ -49,6 +54,29 @@ def _bench(args) -> int:
     else:
         for key, value in figures.items():
             print(f"{key:32s} {value}")
+    return 0
+
+
+def _eval(args) -> int:
+    import logging
+
+    from defnet_core.eval import EvalConfig, run_eval
+    from defnet_core.lsr import RoadmapFileError
+    from defnet_core.models.checkpoint import CheckpointError
+    from defnet_core.policy import PolicyModelError
+
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    methods = {} if args.methods is None else {"methods": tuple(m.strip() for m in args.methods.split(",") if m.strip())}
+    config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials, model_dir=args.model,
+                        workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
+                        min_action_px=args.min_action_px, figures=not args.no_figures, **methods)
+    try:
+        summary = run_eval(config)
+    except (PolicyModelError, CheckpointError, RoadmapFileError) as exc:  # the model folder is unusable
+        print(f"defnet eval: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{summary.ran} episode(s) run, {summary.skipped} already finished, {summary.failed} failed; "
+          f"tables in {Path(args.out) / 'tables.md'}")
     return 0
 
 
@@ -72,6 +100,78 @@ def _generate(args) -> int:
 def _demo(args) -> int:
     # Until the ROS graph exists the main job is the simulated oracle fold of one named goal.
     return _sim_fold(args)
+
+
+# --- training (defnet_core/train) -------------------------------------------------------------------
+def _training_errors() -> tuple:
+    """The errors of bad input to training: reported as one line, not a traceback."""
+    from defnet_core.data.shards import ShardError
+    from defnet_core.lsr import RoadmapFileError
+    from defnet_core.models import NonFiniteLossError
+    from defnet_core.models.checkpoint import CheckpointError
+    from defnet_core.train import TrainingError
+
+    return TrainingError, CheckpointError, NonFiniteLossError, ShardError, RoadmapFileError
+
+
+def _command_line(words: list, args, flags: tuple) -> str:
+    """The command as a user would retype it, recorded in model.yaml."""
+    import shlex
+
+    for flag in flags:
+        value = getattr(args, flag.lstrip("-").replace("-", "_"))
+        if value is True:
+            words.append(flag)
+        elif value not in (None, False):
+            words += [flag, str(value)]
+    return shlex.join(["defnet", *words])
+
+
+_TRAIN_FLAGS = ("--config", "--epochs", "--batch-size", "--lr", "--device", "--workers", "--seed", "--val-fraction",
+                "--resume")
+
+
+def _train(args) -> int:
+    import os
+
+    from defnet_core.train import train_all, train_part
+
+    command = _command_line(["train", args.part, "--data", args.data, "--out", args.out], args, _TRAIN_FLAGS)
+    overrides = {"epochs": args.epochs, "batch_size": args.batch_size, "lr": args.lr, "device": args.device,
+                 "workers": args.workers, "seed": args.seed}
+    common = dict(config_file=args.config, overrides=overrides, val_fraction=args.val_fraction, resume=args.resume,
+                  command=command)
+    try:
+        if args.part == "all":
+            records = train_all(args.data, args.out, **common)
+        else:
+            records = {args.part: train_part(args.part, args.data, args.out, **common)}
+    except _training_errors() as exc:
+        print(f"defnet train {args.part}: error: {exc}", file=sys.stderr)
+        return 2
+    if os.environ.get("RANK", "0") != "0":  # under torchrun rank 0 reports
+        return 0
+    for name, record in records.items():
+        figures = record["validation"] if "validation" in record else {
+            key: record[key] for key in ("nodes", "edges", "components", "tau")}
+        print(f"{name:8s} -> {Path(args.out) / record['file']}: {json.dumps(figures)}")
+    return 0
+
+
+def _build_lsr(args) -> int:
+    from defnet_core.train import build_lsr_from_config
+
+    command = _command_line(["build-lsr", "--data", args.data, "--model", args.model], args,
+                            ("--config", "--batch-size", "--device"))
+    try:
+        record = build_lsr_from_config(args.data, args.model, args.config,
+                                       {"batch_size": args.batch_size, "device": args.device}, command=command)
+    except _training_errors() as exc:
+        print(f"defnet build-lsr: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{Path(args.model) / record['file']}: {record['nodes']} nodes, {record['edges']} edges, "
+          f"{record['components']} components, tau {record['tau']:.4g}")
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -107,13 +207,56 @@ def build_parser() -> argparse.ArgumentParser:
     generate.set_defaults(run=_generate)
 
     bench = verbs.add_parser("bench", help="print benchmark figures")
-    bench.add_argument("what", choices=["sim", "robot"])
+    bench.add_argument("what", choices=["sim", "robot", "policy"])
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bench.add_argument("--grid", type=int, default=25)
     bench.add_argument("--actions", type=int, default=8, help="sim: pick-and-places to time")
     bench.add_argument("--targets", type=int, default=1000, help="robot: random IK targets")
+    bench.add_argument("--nodes", type=int, default=1000, help="policy: roadmap nodes")
+    bench.add_argument("--repeats", type=int, default=50, help="policy: timed steps")
     bench.add_argument("--seed", type=int, default=0)
     bench.set_defaults(run=_bench)
+
+    evaluate = verbs.add_parser("eval", help="DeFNet, its ablations and the baselines on the goals: the paper's tables")
+    evaluate.add_argument("--goals", default="goals.yaml", help="goal file (default: the shipped config/goals.yaml)")
+    evaluate.add_argument("--methods", default=None,
+                          help="comma-separated methods of defnet, defnet_no_iim, ffn_no_subgoals, lsr_apm, oracle, "
+                               "random (default: all)")
+    evaluate.add_argument("--trials", type=int, default=10, help="trials per (method, goal) (default 10)")
+    evaluate.add_argument("--out", default="out/eval", help="results folder; a rerun resumes (default: out/eval)")
+    evaluate.add_argument("--model", default="models/default", help="model folder (default: models/default)")
+    evaluate.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
+    evaluate.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
+    evaluate.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
+    evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
+    evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")
+    evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
+    evaluate.set_defaults(run=_eval)
+    train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",
+                             description="Train into a model folder (vae.pt, flownet.pt, picknet.pt, apm.pt, lsr.npz, "
+                                         "model.yaml, curves/). Settings: config/train.yaml, then --config, then flags.")
+    train.add_argument("part", choices=["vae", "flownet", "picknet", "apm", "all"],
+                       help="all = vae, flownet, picknet, build-lsr, apm")
+    train.add_argument("--data", required=True, help="folder of shards written by `defnet generate`")
+    train.add_argument("--out", required=True, help="model folder (created if missing)")
+    train.add_argument("--config", default=None, help="YAML merged over config/train.yaml (sections vae, flownet, ...)")
+    train.add_argument("--epochs", type=int, default=None)
+    train.add_argument("--batch-size", type=int, default=None)
+    train.add_argument("--lr", type=float, default=None, help="initial learning rate")
+    train.add_argument("--device", default=None, help="cpu (default), cuda or cuda:N; multi-GPU: start with torchrun")
+    train.add_argument("--workers", type=int, default=None, help="data loader worker processes")
+    train.add_argument("--seed", type=int, default=None, help="seed of initialisation, shuffling and augmentation")
+    train.add_argument("--val-fraction", type=float, default=None, help="share of episodes held out for validation")
+    train.add_argument("--resume", action="store_true", help="continue from <out>/<part>_last.pt")
+    train.set_defaults(run=_train)
+
+    build_lsr = verbs.add_parser("build-lsr", help="build the latent space roadmap from a trained VAE")
+    build_lsr.add_argument("--data", required=True, help="folder of shards (the model folder's training split is used)")
+    build_lsr.add_argument("--model", required=True, help="model folder holding vae.pt; lsr.npz is written there")
+    build_lsr.add_argument("--config", default=None, help="YAML merged over config/train.yaml (section lsr)")
+    build_lsr.add_argument("--batch-size", type=int, default=None, help="encoding batch")
+    build_lsr.add_argument("--device", default=None)
+    build_lsr.set_defaults(run=_build_lsr)
     return parser
 
 

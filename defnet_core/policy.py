@@ -1,0 +1,404 @@
+"""The DeFNet policy pi = pi_p . pi_a and its Iterative Interactive Module (paper, Sec. "Approach").
+
+- FPM (``plan``): the VAE encodes the current observation and the goal; the Latent Space Roadmap gives
+  all shortest paths between their nearest nodes and one is drawn at random (seeded); the paper's
+  plan G = <I_0 = I_start, I_1 ... I_{n-1}, I_n = I_goal> is the decoded intermediate nodes followed
+  by the goal image itself (Sec. "Method overview": the start and goal states are combined with the
+  planned intermediate states). Start node == goal node gives the empty plan.
+- FAM (``act``): FlowNet's flow from (current, sub-goal), masked with the current cloth mask,
+  PickNet's pick, place = pick + flow at the pick (defnet_core.models.picknet); the action in pixels
+  and in table-frame metres (defnet_core.workspace).
+- IIM (:func:`run_iim`): after every pick-and-place the new observation is the new start; it stops
+  when the plan is empty, when the action is shorter than ``min_action_px`` (FabricFlowNet drops
+  actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why.
+
+No ROS and no simulator here: an environment is anything with ``observe() -> HeightMapObservation``
+and ``execute(pick_xy, place_xy)``; an ``execute`` that refuses an action raises
+:class:`ActionRejected` and the episode stops with that reason.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+import torch
+
+from defnet_core.config import require
+from defnet_core.lsr import NoPathError, Roadmap
+from defnet_core.models.checkpoint import load_model, save_checkpoint
+from defnet_core.models.picknet import pick_and_place_from_flow
+from defnet_core.perception import HeightMapObservation, KinectConfig
+from defnet_core.workspace import WorkspaceConfig
+
+# Why an episode ended: the IIM's three conditions, a roadmap without a path between start and goal,
+# an action the environment refused, or (methods that precompute their actions) the sequence done.
+STOP_REASONS = ("plan_empty", "action_too_short", "max_steps", "no_path", "action_rejected", "sequence_done")
+
+
+class PolicyInputError(ValueError):
+    """An observation, goal or sub-goal handed to the policy is unusable; the message names it and why."""
+
+
+class PolicyModelError(ValueError):
+    """A model folder is missing a file or its parts do not fit together; the message names them."""
+
+
+class ActionRejected(Exception):
+    """Raised by an environment's ``execute`` that refuses an action (off the cloth, unreachable, ...)."""
+
+
+@dataclass(frozen=True)
+class PolicyConfig:
+    min_action_px: float = 10.0  # FabricFlowNet drops actions shorter than 10 px (REFERENCE.md)
+    max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
+    seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
+    device: str = "cpu"
+    mask_threshold_m: float | None = None  # cloth = height above this; None: config/camera.yaml's threshold
+
+    def __post_init__(self):
+        require(isinstance(self.min_action_px, (int, float)) and not isinstance(self.min_action_px, bool)
+                and math.isfinite(self.min_action_px) and self.min_action_px >= 0,
+                f"min_action_px must be a finite number >= 0 px, got {self.min_action_px!r}")
+        require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
+                f"max_steps must be an int >= 1, got {self.max_steps!r}")
+        require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
+                f"seed must be an int >= 0, got {self.seed!r}")
+        require(isinstance(self.device, str) and (self.device == "cpu" or self.device.startswith("cuda")),
+                f"device must be 'cpu' or 'cuda[:N]', got {self.device!r}")
+        require(self.mask_threshold_m is None or (isinstance(self.mask_threshold_m, (int, float))
+                                                  and math.isfinite(self.mask_threshold_m)
+                                                  and 0 < self.mask_threshold_m < 0.1),
+                f"mask_threshold_m must be None or in (0, 0.1) m, got {self.mask_threshold_m!r}")
+
+
+@dataclass
+class PlanResult:
+    """One FPM plan: the sub-goals of the drawn shortest path, what comes after the start.
+
+    Sub-goal i < n - 1 is decoded from its node's latent when first asked for (the IIM only ever
+    needs the first), the last one is the goal image itself."""
+
+    subgoal_latents: np.ndarray  # (n, D): the intermediate nodes' latents, then the goal's own latent
+    path: list[int]  # roadmap node ids, start node .. goal node
+    n_shortest_paths: int
+    start_node: int
+    goal_node: int
+    goal_distance: float  # L1 latent distance of the goal to its node: large for a goal the roadmap never saw
+    goal_height: np.ndarray = field(repr=False)
+    decode: Callable[[np.ndarray], np.ndarray] = field(repr=False)  # (B, D) latents -> (B, S, S) metres
+    _decoded: dict = field(default_factory=dict, repr=False)
+
+    def __len__(self) -> int:
+        return len(self.subgoal_latents)
+
+    @property
+    def is_empty(self) -> bool:
+        """Start node == goal node: the IIM's stop condition."""
+        return len(self) == 0
+
+    def subgoal(self, i: int) -> np.ndarray:
+        """Sub-goal ``i`` (S, S) float32 metres."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"sub-goal {i} of a plan of {len(self)}")
+        if i == len(self) - 1:
+            return self.goal_height
+        if i not in self._decoded:
+            self._decoded[i] = self.decode(self.subgoal_latents[i:i + 1])[0]
+        return self._decoded[i]
+
+    @property
+    def subgoals(self) -> np.ndarray:
+        """(n, S, S) float32: every sub-goal, the decoded intermediate nodes then the goal."""
+        return np.stack([self.subgoal(i) for i in range(len(self))]) if len(self) else np.zeros((0, *self.goal_height.shape), np.float32)
+
+
+@dataclass(frozen=True)
+class Action:
+    pick_uv: np.ndarray  # (2,) pixel (u, v) on the cloth
+    place_uv: np.ndarray  # (2,) pixel (u, v) inside the image
+    pick_xy: np.ndarray  # (2,) table-frame metres
+    place_xy: np.ndarray
+    length_px: float
+    too_short: bool  # shorter than min_action_px: not executed, the IIM stops
+
+    @classmethod
+    def from_pixels(cls, pick_uv, place_uv, workspace: WorkspaceConfig, min_action_px: float) -> "Action":
+        pick_uv = np.asarray(pick_uv, dtype=np.float64)
+        place_uv = np.asarray(place_uv, dtype=np.float64)
+        length = float(np.linalg.norm(place_uv - pick_uv))
+        return cls(pick_uv=pick_uv, place_uv=place_uv, pick_xy=workspace.pixel_to_table(pick_uv),
+                   place_xy=workspace.pixel_to_table(place_uv), length_px=length, too_short=length < min_action_px)
+
+
+@dataclass
+class Episode:
+    """What one run of a method did: the executed actions, the observation before each and the final
+    one, the plan made before each decision (planning methods), and why it stopped."""
+
+    actions: list[Action] = field(default_factory=list)
+    observations: list[HeightMapObservation] = field(default_factory=list)
+    plans: list[PlanResult] = field(default_factory=list)
+    stop_reason: str = ""
+    stop_detail: str = ""
+
+    @property
+    def final_observation(self) -> HeightMapObservation:
+        return self.observations[-1]
+
+    def execute(self, env: "Environment", action: Action) -> bool:
+        """Execute ``action`` and record it and the observation after it; False (and the episode
+        stopped with "action_rejected") when the environment refuses it."""
+        try:
+            env.execute(action.pick_xy, action.place_xy)
+        except ActionRejected as exc:
+            self.stop("action_rejected", str(exc))
+            return False
+        self.actions.append(action)
+        self.observations.append(env.observe())
+        return True
+
+    def stop(self, reason: str, detail: str = "") -> "Episode":
+        if reason not in STOP_REASONS:
+            raise ValueError(f"stop reason {reason!r} is not one of {STOP_REASONS}")
+        self.stop_reason, self.stop_detail = reason, detail
+        return self
+
+
+class Environment(Protocol):
+    def observe(self) -> HeightMapObservation: ...
+
+    def execute(self, pick_xy, place_xy): ...
+
+
+class DeFNetPolicy:
+    def __init__(self, vae, flownet, picknet, roadmap: Roadmap, config: PolicyConfig | None = None,
+                 workspace: WorkspaceConfig | None = None, apm=None):
+        self.config = config or PolicyConfig()
+        self.workspace = workspace or WorkspaceConfig.load()
+        self.device = torch.device(self.config.device)
+        if self.device.type == "cuda" and not torch.cuda.is_available():
+            raise PolicyModelError(f"device {self.config.device!r} requested but CUDA is not available")
+        self.vae = vae.to(self.device).eval()
+        self.flownet = flownet.to(self.device).eval()
+        self.picknet = picknet.to(self.device).eval()
+        self.apm = apm.to(self.device).eval() if apm is not None else None
+        self.roadmap = roadmap
+        self.image_size = self.workspace.image_size_px
+        self.mask_threshold_m = (KinectConfig.load().mask_threshold_m if self.config.mask_threshold_m is None
+                                 else self.config.mask_threshold_m)
+        self._check_parts()
+        self.reset()
+
+    MODEL_FILES = {"vae": "vae.pt", "flownet": "flownet.pt", "picknet": "picknet.pt", "apm": "apm.pt"}
+    ROADMAP_FILE = "lsr.npz"
+
+    @classmethod
+    def load(cls, model_dir, config: PolicyConfig | None = None, workspace: WorkspaceConfig | None = None
+             ) -> "DeFNetPolicy":
+        """The policy of a model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz, and apm.pt (optional:
+        only the LSR-V2 baseline uses it)."""
+        model_dir = Path(model_dir)
+        if not model_dir.is_dir():
+            raise PolicyModelError(f"model folder {str(model_dir)!r} not found")
+        missing = [name for name in (*[f for n, f in cls.MODEL_FILES.items() if n != "apm"], cls.ROADMAP_FILE)
+                   if not (model_dir / name).is_file()]
+        if missing:
+            raise PolicyModelError(f"model folder {str(model_dir)!r} lacks {', '.join(missing)}")
+        models = {name: load_model(model_dir / file, name)[0] for name, file in cls.MODEL_FILES.items()
+                  if (model_dir / file).is_file()}
+        return cls(models["vae"], models["flownet"], models["picknet"], Roadmap.load(model_dir / cls.ROADMAP_FILE),
+                   config=config, workspace=workspace, apm=models.get("apm"))
+
+    def save(self, model_dir, data_fingerprint: str = "") -> Path:
+        """Write the model folder :meth:`load` reads (checkpoints and roadmap, each atomically)."""
+        model_dir = Path(model_dir)
+        parts = {"vae": self.vae, "flownet": self.flownet, "picknet": self.picknet, "apm": self.apm}
+        for name, model in parts.items():
+            if model is not None:
+                save_checkpoint(model_dir / self.MODEL_FILES[name], name, model, data_fingerprint)
+        self.roadmap.save(model_dir / self.ROADMAP_FILE)
+        return model_dir
+
+    def _check_parts(self) -> None:
+        s, d = self.image_size, self.vae.config.latent_dim
+        sizes = {"flownet": self.flownet.config.image_size, "picknet": self.picknet.config.image_size}
+        if self.apm is not None:
+            sizes["apm"] = self.apm.config.image_size
+        wrong = {name: size for name, size in sizes.items() if size != s}
+        if wrong:
+            raise PolicyModelError(f"the observations are {s} px (workspace image_size_px) but the model's "
+                                   + ", ".join(f"{n} takes {v} px" for n, v in wrong.items()))
+        latents = {"roadmap": self.roadmap.latent_dim}
+        if self.apm is not None:
+            latents["apm"] = self.apm.config.latent_dim
+        wrong = {name: dim for name, dim in latents.items() if dim != d}
+        if wrong:
+            raise PolicyModelError(f"the VAE's latents have {d} dimensions but "
+                                   + ", ".join(f"the {n}'s {v}" for n, v in wrong.items()))
+
+    def reset(self, seed: int | None = None) -> None:
+        """Restart the draw among shortest paths (from ``seed``, else the config's)."""
+        self._rng = np.random.default_rng(self.config.seed if seed is None else seed)
+
+    # --- input checks -----------------------------------------------------------------------------
+    def height_map(self, value, name: str) -> np.ndarray:
+        return checked_height_map(value, name, self.image_size)
+
+    def cloth_mask(self, value, height: np.ndarray, name: str) -> np.ndarray:
+        return checked_cloth_mask(value, height, name, self.mask_threshold_m)
+
+    def check_goal(self, goal) -> np.ndarray:
+        return check_goal_image(goal, self.image_size, self.mask_threshold_m)
+
+    # --- FPM ----------------------------------------------------------------------------------------
+    @torch.inference_mode()
+    def encode(self, height_maps: np.ndarray) -> np.ndarray:
+        """(B, S, S) metres -> (B, D) latent means."""
+        mean, _ = self.vae.encode(torch.from_numpy(np.ascontiguousarray(height_maps)).to(self.device))
+        return mean.cpu().numpy().astype(np.float64)
+
+    @torch.inference_mode()
+    def decode(self, latents: np.ndarray) -> np.ndarray:
+        """(B, D) latents -> (B, S, S) float32 height maps in metres."""
+        z = torch.from_numpy(np.asarray(latents, dtype=np.float32)).to(self.device)
+        return self.vae.decode_to_height_maps(z, self.image_size).cpu().numpy().astype(np.float32)
+
+    def plan(self, observation, goal) -> PlanResult:
+        """The sub-goals of one shortest path from the observation to the goal (raises NoPathError when
+        they lie in different roadmap components)."""
+        current = self.height_map(observation, "observation")
+        goal_height = self.check_goal(goal)
+        z_start, z_goal = self.encode(np.stack([current, goal_height]))
+        plan = self.roadmap.plan(z_start, z_goal, self._rng)
+        latents = np.concatenate([plan.latents[1:-1], z_goal[None]]) if not plan.is_empty else plan.latents[:0]
+        return PlanResult(subgoal_latents=latents, path=list(plan.chosen), n_shortest_paths=len(plan.paths),
+                          start_node=plan.start_node, goal_node=plan.goal_node,
+                          goal_distance=float(np.abs(self.roadmap.node_latents[plan.goal_node] - z_goal).sum()),
+                          goal_height=goal_height, decode=self.decode)
+
+    # --- FAM ----------------------------------------------------------------------------------------
+    @torch.inference_mode()
+    def act(self, observation, subgoal) -> Action:
+        """FAM: the pick-and-place from ``observation`` towards ``subgoal`` (paper eq. a_i = pi_a(I_i, I_i+1)).
+        ``observation`` may be a planned image (a bare height map): its cloth is then what lies above
+        the cloth threshold."""
+        current = self.height_map(observation, "observation")
+        cloth = self.cloth_mask(observation, current, "observation")
+        target = self.height_map(subgoal, "subgoal")
+        pair = torch.from_numpy(np.stack([current, target])[None]).to(self.device)
+        # PickNet learnt on ground-truth flow, zero off the cloth: mask the dense prediction (picknet.py)
+        flow = self.flownet(pair)[0] * torch.from_numpy(cloth).to(self.device)
+        logits = self.picknet(flow[None])[0, 0]
+        pick_place = pick_and_place_from_flow(flow, logits, cloth, self.config.min_action_px, self.picknet.config)
+        return Action.from_pixels(pick_place.pick_uv, pick_place.place_uv, self.workspace, self.config.min_action_px)
+
+    @torch.inference_mode()
+    def act_apm(self, observation, next_latent) -> Action:
+        """The LSR-V2 baseline's action: APM(z_current, z_next) (REFERENCE.md, "Latent Space Roadmap").
+        The grasp is snapped to the nearest cloth pixel, as the FAM's is, so both action modules are
+        judged under the same grasp rule; the place is kept inside the image by the APM's sigmoid."""
+        if self.apm is None:
+            raise PolicyModelError("this model has no APM (apm.pt): the lsr_apm method needs one")
+        current = self.height_map(observation, "observation")
+        cloth = self.cloth_mask(observation, current, "observation")
+        z_current = torch.from_numpy(self.encode(current[None])).float().to(self.device)
+        z_next = torch.as_tensor(np.asarray(next_latent, dtype=np.float32).reshape(1, -1), device=self.device)
+        pick, place = self.apm.predict_pixels(z_current, z_next)[0].cpu().numpy().astype(np.float64)
+        return Action.from_pixels(nearest_cloth_pixel(pick, cloth), place, self.workspace, self.config.min_action_px)
+
+    def step(self, observation, goal) -> tuple[PlanResult, Action | None]:
+        """One FPM + FAM step: the plan and the action towards its first sub-goal (None: plan empty)."""
+        plan = self.plan(observation, goal)
+        return plan, (None if plan.is_empty else self.act(observation, plan.subgoal(0)))
+
+
+def checked_height_map(value, name: str, image_size: int) -> np.ndarray:
+    """``value`` (a HeightMapObservation or an (S, S) float array of metres) as float32, checked."""
+    height = value.height if isinstance(value, HeightMapObservation) else value
+    if not isinstance(height, np.ndarray):
+        raise PolicyInputError(f"{name} must be a HeightMapObservation or an ({image_size}, {image_size}) float "
+                               f"array, got {type(value).__name__}")
+    if height.shape != (image_size, image_size):
+        raise PolicyInputError(f"{name} must be a {image_size}x{image_size} height map, got shape {height.shape}")
+    if height.dtype not in (np.float32, np.float64):
+        raise PolicyInputError(f"{name} must be float32 metres (32FC1), got dtype {height.dtype}")
+    if not np.isfinite(height).all():
+        raise PolicyInputError(f"{name} holds {int(np.count_nonzero(~np.isfinite(height)))} NaN or infinite height(s)")
+    if height.min() < 0:
+        raise PolicyInputError(f"{name} holds negative heights (lowest {float(height.min()):.4g} m): heights are "
+                               f"metres above the table")
+    return height.astype(np.float32, copy=False)
+
+
+def checked_cloth_mask(value, height: np.ndarray, name: str, mask_threshold_m: float) -> np.ndarray:
+    """The observation's own mask, or (a bare height map, a decoded sub-goal) height above the cloth
+    threshold; refused when empty."""
+    if isinstance(value, HeightMapObservation):
+        mask = np.asarray(value.mask) > 0
+        if mask.shape != height.shape:
+            raise PolicyInputError(f"{name}'s mask must be {height.shape}, got shape {mask.shape}")
+    else:
+        mask = height > mask_threshold_m
+    if not mask.any():
+        raise PolicyInputError(f"{name} is empty: no cloth (no height above {mask_threshold_m * 1000:.1f} mm) in the "
+                               f"workspace")
+    return mask
+
+
+def check_goal_image(goal, image_size: int, mask_threshold_m: float) -> np.ndarray:
+    """The goal's height map, after the checks of a goal image: size, dtype, values, some cloth, and all
+    of it inside the workspace (cloth on the ROI's border runs out of view: a goal the robot could not
+    be shown, let alone reach)."""
+    height = checked_height_map(goal, "goal", image_size)
+    mask = checked_cloth_mask(goal, height, "goal", mask_threshold_m)
+    edge = np.concatenate([mask[0], mask[-1], mask[:, 0], mask[:, -1]])
+    if edge.any():
+        raise PolicyInputError(f"goal reaches outside the workspace: {int(np.count_nonzero(edge))} cloth pixel(s) on "
+                               f"the border of the {image_size} px ROI")
+    return height
+
+
+def nearest_cloth_pixel(uv, cloth_mask: np.ndarray) -> np.ndarray:
+    """The cloth pixel (u, v) nearest to ``uv``."""
+    cloth = np.argwhere(cloth_mask)  # rows of (v, u)
+    v, u = cloth[np.argmin(((cloth - np.asarray(uv, dtype=np.float64)[::-1]) ** 2).sum(axis=1))]
+    return np.array([u, v], dtype=np.float64)
+
+
+Proposer = Callable[[HeightMapObservation, PlanResult], Action]
+
+
+def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None = None, seed: int | None = None,
+            propose: Proposer | None = None) -> Episode:
+    """The IIM loop (paper, Sec. "Iterative interactive module"): plan from the current observation,
+    act towards the plan's first sub-goal, execute, observe, repeat.
+
+    ``propose(observation, plan)`` chooses the action (default: the FAM towards ``plan.subgoal(0)``;
+    the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
+    an episode is reproducible.
+    """
+    max_steps = policy.config.max_steps if max_steps is None else max_steps
+    require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be an int >= 1, got {max_steps!r}")
+    propose = propose or (lambda observation, plan: policy.act(observation, plan.subgoal(0)))
+    policy.check_goal(goal)  # a bad goal is an error before anything moves
+    policy.reset(seed)
+    episode = Episode(observations=[env.observe()])
+    for _ in range(max_steps):
+        observation = episode.observations[-1]
+        try:
+            plan = policy.plan(observation, goal)
+        except NoPathError as exc:
+            return episode.stop("no_path", str(exc))
+        episode.plans.append(plan)
+        if plan.is_empty:
+            return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
+        action = propose(observation, plan)
+        if action.too_short:
+            return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")
+        if not episode.execute(env, action):
+            return episode
+    return episode.stop("max_steps", f"{max_steps} action(s) executed")

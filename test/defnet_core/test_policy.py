@@ -1,0 +1,276 @@
+"""DeFNetPolicy and the IIM loop on a tiny random-weight model, in the simulator (9x9 towel).
+
+The roadmap is built by lsr.build_roadmap over the latents of three real observations, flat ->
+one corner in -> two corners in, so plans between them are known: two steps from flat to the
+two-fold state, and the sim starts exactly at the roadmap's flat state (same seed, same frame).
+"""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from defnet_core.bench_policy import random_models
+from defnet_core.config import ConfigError
+from defnet_core.lsr import LSRConfig, Roadmap, build_roadmap
+from defnet_core.perception import HeightMapObservation
+from defnet_core.policy import (STOP_REASONS, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
+                                PolicyModelError, run_iim)
+from defnet_core.workspace import WorkspaceConfig
+from sim_bridge.cell import SimCell
+from sim_bridge.goals import GoalLibrary
+from sim_bridge.oracle import execute_goal, sim_config_for
+
+TINY = {"vae": {"image_size": 32, "latent_dim": 4, "widths": (4, 8, 8, 8), "fc_dim": 16},
+        "flownet": {"widths": (2, 4, 4, 4, 4)}, "picknet": {"channels": 4}, "apm": {"latent_dim": 4, "hidden": (16,)}}
+START_SEED = 3
+
+
+@pytest.fixture(scope="module")
+def cell():
+    torch.set_num_threads(1)
+    config = sim_config_for(9)
+    # 9x9 vertices lie 37.5 mm apart: a 30 mm grasp radius reaches a vertex from every cloth pixel
+    config = dataclasses.replace(config, gripper=dataclasses.replace(config.gripper, grasp_radius_m=0.03))
+    cell = SimCell(config, seed=START_SEED)
+    yield cell
+    cell.close()
+
+
+@pytest.fixture(scope="module")
+def states(cell):
+    """Observations flat -> one corner in -> two opposite corners in, from the start of START_SEED."""
+    cell.reset(START_SEED)
+    run = execute_goal(cell, GoalLibrary.load().get("opposite_corners_in"))
+    return [run.start.observation] + [step.observation for step in run.steps]
+
+
+@pytest.fixture(scope="module")
+def models():
+    return random_models(TINY, seed=0)
+
+
+def make_policy(models, roadmap, **config) -> DeFNetPolicy:
+    return DeFNetPolicy(models["vae"], models["flownet"], models["picknet"], roadmap, PolicyConfig(**config),
+                        WorkspaceConfig.load(), apm=models["apm"])
+
+
+@pytest.fixture(scope="module")
+def latents(models, states):
+    return make_policy(models, _two_node_roadmap(4)).encode(np.stack([s.height for s in states]))
+
+
+def _two_node_roadmap(dim):
+    return Roadmap(np.stack([np.zeros(dim), np.ones(dim)]), np.ones(2), np.array([[0, 1]]), np.ones(1), {}, 0.0,
+                   LSRConfig())
+
+
+@pytest.fixture(scope="module")
+def chain(latents):
+    """flat - one corner - two corners; tau ~ 0 keeps every distinct latent its own node."""
+    return build_roadmap(latents[:2], latents[1:], np.ones(2, dtype=int), LSRConfig(tau=1e-9))
+
+
+def test_plan_is_the_roadmap_path_with_the_goal_image_last(models, chain, states, latents):
+    policy = make_policy(models, chain)
+    plan = policy.plan(states[0], states[2])
+    assert plan.path == [chain.nearest_node(latents[0]), chain.nearest_node(latents[1]), chain.nearest_node(latents[2])]
+    assert len(set(plan.path)) == 3 and plan.n_shortest_paths == 1 and len(plan) == 2
+    # sub-goal 1: the decoded intermediate node; the last: the goal image itself
+    np.testing.assert_allclose(plan.subgoal(0), policy.decode(chain.node_latents[plan.path[1]][None])[0])
+    assert plan.subgoal(0).shape == (200, 200) and plan.subgoal(0).dtype == np.float32
+    assert np.array_equal(plan.subgoal(1), states[2].height)
+    assert plan.subgoals.shape == (2, 200, 200)
+    np.testing.assert_allclose(plan.subgoal_latents[-1], latents[2], rtol=1e-6)
+    assert plan.goal_distance == pytest.approx(0.0, abs=1e-5)  # the goal is a roadmap state
+
+
+def test_a_goal_off_the_roadmap_reports_its_distance(models, chain, states, latents):
+    plan = make_policy(models, chain).plan(states[0], states[1].height + 0.004 * (states[1].height > 0))
+    z_goal = plan.subgoal_latents[-1]
+    assert plan.goal_distance == pytest.approx(np.abs(chain.node_latents[plan.goal_node] - z_goal).sum())
+    assert plan.goal_distance > 0
+
+
+def test_act_gives_a_pick_on_the_cloth_in_pixels_and_table_metres(models, chain, states):
+    policy = make_policy(models, chain)
+    action = policy.act(states[0], states[1].height)
+    u, v = action.pick_uv.astype(int)
+    assert states[0].mask[v, u] == 255
+    workspace = WorkspaceConfig.load()
+    np.testing.assert_allclose(action.pick_xy, workspace.pixel_to_table(action.pick_uv))
+    np.testing.assert_allclose(action.place_xy, workspace.pixel_to_table(action.place_uv))
+    assert action.length_px == pytest.approx(np.linalg.norm(action.place_uv - action.pick_uv))
+    assert np.all((action.place_uv >= 0) & (action.place_uv <= 199))
+
+
+class RecordingEnv:
+    """The simulated cell, noting what it was asked to execute."""
+
+    def __init__(self, cell):
+        self.cell, self.executed, self.results = cell, [], []
+
+    def observe(self):
+        return self.cell.observe()
+
+    def execute(self, pick_xy, place_xy):
+        self.executed.append((tuple(pick_xy), tuple(place_xy)))
+        self.results.append(self.cell.execute(pick_xy, place_xy))
+
+
+def test_iim_end_to_end_in_the_sim(models, chain, states, cell):
+    policy = make_policy(models, chain, min_action_px=0.0)
+    cell.reset(START_SEED)
+    env = RecordingEnv(cell)
+    episode = run_iim(policy, env, states[2], max_steps=2)
+    assert episode.stop_reason in STOP_REASONS
+    # the start is the roadmap's flat node, two nodes from the goal: the first action is always taken
+    assert episode.plans[0].start_node == chain.nearest_node(policy.encode(states[0].height[None])[0])
+    assert 1 <= len(episode.actions) <= 2 and len(episode.observations) == len(episode.actions) + 1
+    assert [(tuple(a.pick_xy), tuple(a.place_xy)) for a in episode.actions] == env.executed
+    assert all(r.grasped_vertex >= 0 for r in env.results)  # the sim grasped the towel every time
+    for action, observation in zip(episode.actions, episode.observations):
+        u, v = action.pick_uv.astype(int)
+        assert observation.mask[v, u] == 255
+    if episode.stop_reason == "max_steps":
+        assert len(episode.actions) == 2
+
+
+def test_stop_plan_empty_when_the_goal_is_the_start(models, chain, states, cell):
+    cell.reset(START_SEED)
+    episode = run_iim(make_policy(models, chain), cell, states[0])
+    assert episode.stop_reason == "plan_empty" and episode.actions == [] and len(episode.plans) == 1
+
+
+def test_stop_action_too_short(models, chain, states, cell):
+    cell.reset(START_SEED)
+    episode = run_iim(make_policy(models, chain, min_action_px=1e6), cell, states[2])
+    assert episode.stop_reason == "action_too_short" and episode.actions == []
+    assert "< 1000000.0 px" in episode.stop_detail
+
+
+def test_stop_max_steps(models, chain, states, cell):
+    cell.reset(START_SEED)
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0), cell, states[2], max_steps=1)
+    assert episode.stop_reason == "max_steps" and len(episode.actions) == 1 and len(episode.observations) == 2
+
+
+class StaticEnv:
+    """Observes one fixed state; execute does nothing (or refuses)."""
+
+    def __init__(self, observation, refuse=False):
+        self.observation, self.refuse, self.executed = observation, refuse, []
+
+    def observe(self):
+        return self.observation
+
+    def execute(self, pick_xy, place_xy):
+        if self.refuse:
+            raise ActionRejected("pick_xy off the cloth")
+        self.executed.append((pick_xy, place_xy))
+
+
+def test_stop_no_path_between_roadmap_components(models, states, latents):
+    split = Roadmap(np.stack([latents[0], latents[0] + 9, latents[2], latents[2] + 9]), np.ones(4),
+                    np.array([[0, 1], [2, 3]]), np.ones(2), {}, 0.0, LSRConfig())
+    episode = run_iim(make_policy(models, split), StaticEnv(states[0]), states[2])
+    assert episode.stop_reason == "no_path" and "different components" in episode.stop_detail
+
+
+def test_stop_action_rejected(models, chain, states):
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0), StaticEnv(states[0], refuse=True), states[2])
+    assert episode.stop_reason == "action_rejected" and episode.actions == []
+    assert episode.stop_detail == "pick_xy off the cloth"
+
+
+@pytest.fixture(scope="module")
+def diamond(latents):
+    """Two shortest paths start -> 1 -> goal and start -> 2 -> goal."""
+    nodes = np.stack([latents[0], latents[0] + 50, latents[0] - 50, latents[2]])
+    return Roadmap(nodes, np.ones(4), np.array([[0, 1], [0, 2], [1, 3], [2, 3]]), np.ones(4), {}, 0.0, LSRConfig())
+
+
+def test_seeded_path_choice_is_reproducible(models, diamond, states):
+    policy = make_policy(models, diamond)
+    chosen = {}
+    for seed in range(16):
+        policy.reset(seed)
+        first = policy.plan(states[0], states[2]).path
+        policy.reset(seed)
+        assert policy.plan(states[0], states[2]).path == first
+        chosen[seed] = first
+    assert {tuple(p) for p in chosen.values()} == {(0, 1, 3), (0, 2, 3)}  # the draw is not fixed
+    assert policy.plan(states[0], states[2]).n_shortest_paths == 2
+
+
+def test_run_iim_restarts_the_draw_every_episode(models, diamond, states):
+    policy = make_policy(models, diamond, min_action_px=0.0, seed=5)
+    paths = [[p.path for p in run_iim(policy, StaticEnv(states[0]), states[2], max_steps=4).plans] for _ in range(2)]
+    assert paths[0] == paths[1] and len(paths[0]) == 4
+    other = [p.path for p in run_iim(policy, StaticEnv(states[0]), states[2], max_steps=4, seed=6).plans]
+    policy.reset(6)
+    assert other[0] == policy.plan(states[0], states[2]).path
+
+
+def _observation(height):
+    return HeightMapObservation(height=height, mask=np.where(height > 0.0055, 255, 0).astype(np.uint8),
+                                observed=np.ones(height.shape, bool))
+
+
+@pytest.mark.parametrize("goal, message", [
+    (np.zeros((100, 100), np.float32), r"200x200 height map, got shape \(100, 100\)"),
+    (np.zeros((200, 200), np.uint16), "float32 metres .*got dtype uint16"),
+    (np.full((200, 200), np.nan, np.float32), "40000 NaN or infinite"),
+    (np.zeros((200, 200), np.float32), "goal is empty: no cloth"),
+    (np.full((200, 200), -0.01, np.float32), "negative heights"),
+    ([[0.0] * 200] * 200, "HeightMapObservation or an \\(200, 200\\) float array, got list"),
+])
+def test_bad_goals_are_refused_naming_the_value(models, chain, states, goal, message):
+    policy = make_policy(models, chain)
+    with pytest.raises(PolicyInputError, match=message):
+        policy.plan(states[0], goal)
+    with pytest.raises(PolicyInputError, match=message):
+        run_iim(policy, StaticEnv(states[0]), goal)
+
+
+def test_a_goal_reaching_outside_the_workspace_is_refused(models, chain, states):
+    height = states[2].height.copy()
+    height[90:110, 0:30] = 0.008  # cloth running off the ROI's left edge
+    env = StaticEnv(states[0])
+    with pytest.raises(PolicyInputError, match=r"goal reaches outside the workspace: 20 cloth pixel\(s\) on the border"):
+        run_iim(make_policy(models, chain), env, _observation(height))
+    assert env.executed == []
+
+
+def test_policy_config_is_validated():
+    with pytest.raises(ConfigError, match="min_action_px must be a finite number >= 0 px, got -1"):
+        PolicyConfig(min_action_px=-1)
+    with pytest.raises(ConfigError, match="max_steps must be an int >= 1, got 0"):
+        PolicyConfig(max_steps=0)
+    with pytest.raises(ConfigError, match="device must be 'cpu' or 'cuda"):
+        PolicyConfig(device="tpu")
+
+
+def test_save_and_load_give_the_same_policy(models, chain, states, tmp_path):
+    policy = make_policy(models, chain, min_action_px=0.0)
+    policy.save(tmp_path / "model")
+    loaded = DeFNetPolicy.load(tmp_path / "model", PolicyConfig(min_action_px=0.0))
+    for p in (policy, loaded):
+        p.reset(0)
+    a, b = policy.step(states[0], states[2]), loaded.step(states[0], states[2])
+    assert a[0].path == b[0].path
+    np.testing.assert_array_equal(a[1].pick_uv, b[1].pick_uv)
+    np.testing.assert_allclose(a[1].place_uv, b[1].place_uv)
+
+
+def test_model_folder_errors_name_the_problem(models, chain, latents, tmp_path):
+    with pytest.raises(PolicyModelError, match="model folder '.*nowhere' not found"):
+        DeFNetPolicy.load(tmp_path / "nowhere")
+    make_policy(models, chain).save(tmp_path / "model")
+    (tmp_path / "model" / "flownet.pt").unlink()
+    with pytest.raises(PolicyModelError, match="lacks flownet.pt"):
+        DeFNetPolicy.load(tmp_path / "model")
+    wrong_dim = Roadmap(np.zeros((2, 7)), np.ones(2), np.array([[0, 1]]), np.ones(1), {}, 0.0, LSRConfig())
+    with pytest.raises(PolicyModelError, match="the VAE's latents have 4 dimensions but the roadmap's 7"):
+        make_policy(models, wrong_dim)
