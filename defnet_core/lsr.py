@@ -13,7 +13,9 @@ REFERENCE.md, "Latent Space Roadmap" (visual-action-planning/lsr-v2-code, lsrv2.
 4. pruning: edges of weight < ``min_edge_weight``, then clusters of fewer than
    ``min_cluster_size`` latents, then nodes left without edges;
 5. ``tau`` tuned in ``tau_bounds`` by bounded scalar minimisation of f(tau) = -#edges when the
-   roadmap has at most ``c_max`` connected components. The reference returns +inf otherwise; a
+   roadmap has at most ``c_max`` connected components. The upper bound is capped at the
+   dendrogram's highest merge: above it f is constant (one cluster), and a search over [0, 3] on
+   latents whose merges all lie below 0.1 (an early VAE) would never sample a cut that splits them. The reference returns +inf otherwise; a
    bounded Brent search cannot compare infinities, so we return the finite penalty
    1 + (#components - c_max): worse than every feasible value (those are <= 0) and growing with the
    violation, which points the search back to feasible taus.
@@ -231,7 +233,10 @@ def build_roadmap(z0, z1, action_flags, config: LSRConfig | None = None, actions
             excess = roadmap.num_components - config.c_max
             return -float(roadmap.graph.number_of_edges()) if excess <= 0 else 1.0 + excess
 
-        tau = float(minimize_scalar(objective, bounds=config.tau_bounds, method="bounded").x)
+        # above the highest merge every latent is one cluster: searching there only wastes the search
+        low, high = config.tau_bounds
+        high = min(high, float(dendrogram[:, 2].max()))
+        tau = float(minimize_scalar(objective, bounds=(low, max(high, low + 1e-9)), method="bounded").x)
     roadmap = build_at(tau)
     if roadmap.graph.number_of_edges() == 0:
         raise RoadmapBuildError(f"cannot build a roadmap: no edge is left after clustering at tau={tau:.4g} and pruning "

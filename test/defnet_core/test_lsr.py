@@ -155,3 +155,12 @@ def test_refusals_name_the_reason():
         LSRConfig(tau_bounds=(3.0, 1.0))
     with pytest.raises(ConfigError, match="min_edge_weight"):
         LSRConfig(min_edge_weight=0)
+
+
+def test_tuning_finds_the_clusters_of_latents_much_smaller_than_the_bounds():
+    # an early VAE: the whole latent cloud spans ~0.1 (L1) while tau_bounds is [0, 3]
+    centres, z0, z1, flags, actions = _blobs()
+    scale = 0.1 / np.abs(centres[:, None] - centres[None]).sum(axis=2).max()
+    roadmap = build_roadmap(z0 * scale, z1 * scale, flags, LSRConfig(c_max=1), actions=actions)
+    assert roadmap.tau < 0.1 and roadmap.num_components == 1
+    assert roadmap.graph.number_of_edges() >= len(EDGES)
