@@ -174,6 +174,18 @@ def _build_lsr(args) -> int:
     return 0
 
 
+def _quality(args) -> int:
+    from defnet_core.train.quality import held_out_quality
+
+    try:
+        figures = held_out_quality(args.model, args.data, batch_size=args.batch_size, device=args.device)
+    except _training_errors() as exc:
+        print(f"defnet quality: error: {exc}", file=sys.stderr)
+        return 2
+    print(json.dumps(figures) if args.json else "\n".join(f"{key:28s} {value}" for key, value in figures.items()))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="defnet", description="DeFNet towel folding: data, training, evaluation, simulation.")
     verbs = parser.add_subparsers(dest="verb", required=True)
@@ -257,6 +269,14 @@ def build_parser() -> argparse.ArgumentParser:
     build_lsr.add_argument("--batch-size", type=int, default=None, help="encoding batch")
     build_lsr.add_argument("--device", default=None)
     build_lsr.set_defaults(run=_build_lsr)
+
+    quality = verbs.add_parser("quality", help="held-out figures of a model folder on its validation split")
+    quality.add_argument("--model", required=True, help="model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz)")
+    quality.add_argument("--data", required=True, help="the folder of shards the model was trained on")
+    quality.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    quality.add_argument("--batch-size", type=int, default=32)
+    quality.add_argument("--device", default="cpu")
+    quality.set_defaults(run=_quality)
     return parser
 
 

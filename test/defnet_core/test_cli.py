@@ -30,3 +30,12 @@ def test_bench_robot_json(capsys):
     assert defnet(["bench", "robot", "--json", "--targets", "60"]) == 0
     figures = json.loads(capsys.readouterr().out)
     assert figures["ik_targets"] == 60 and figures["ik_success_rate"] == 1.0
+
+
+def test_bench_sim_json_on_a_small_towel(capsys):
+    assert defnet(["bench", "sim", "--json", "--grid", "9", "--actions", "2"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["grid"] == 9 and figures["n_actions"] == 2
+    for key in ("seconds_per_action_median", "sim_seconds_per_action", "realtime_factor", "pass_through_fraction",
+                "depth_render_ms_median", "height_map_ms_median"):
+        assert figures[key] >= 0, key

@@ -91,3 +91,13 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert 0 <= figures["plan_length_right"] <= 1
     assert set(figures["plan_length_right_by_folds"]) <= {1, 2, 3, 4}
     assert figures["subgoal_iou"] is None or 0 <= figures["subgoal_iou"] <= 1
+
+
+def test_quality_verb_prints_the_same_figures(trained_folder, tiny_data, capsys):
+    import json
+
+    from defnet_core.cli import main as defnet
+
+    assert defnet(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--json"]) == 0
+    figures = json.loads(capsys.readouterr().out)
+    assert figures["data"]["val_action_pairs"] == 8 and "plan_length_right" in figures
