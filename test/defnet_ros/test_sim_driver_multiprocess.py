@@ -52,7 +52,9 @@ class Graph:
         self.processes: dict[str, subprocess.Popen] = {}
         params = str(resolve_config_path("nodes.yaml"))
         self.start("sim_cloth", "--params-file", params, "-p", f"grid:={GRID}", "-p", "camera_rate_hz:=0.5",
-                   "-p", "publish_color:=false", "-p", "seed:=3")
+                   "-p", "publish_color:=false", "-p", "seed:=3",
+                   # in real time, so the stop test's requests land while a motion runs, not between segments
+                   "-p", "real_time_factor:=1.0")
         self.start("ur5_driver", "--params-file", params, "-p", "use_sim_time:=true", "-p", "diagnostics_period_s:=0.2")
 
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read when the context starts
