@@ -12,7 +12,7 @@ from setuptools import find_packages, setup
 
 PACKAGE = "defnet_ros"
 # The ROS nodes this package declares: `ros2 run defnet_ros <name>` runs defnet_ros/<name>.py:main.
-NODES = ["kinect_ingest", "sim_cloth", "ur5_driver"]
+NODES = ["sim_cloth", "kinect_ingest", "fpm_planner", "fam_proposer", "ur5_driver", "iim_coordinator", "bringup"]
 
 # The launcher finds the Python of its own prefix (<prefix>/lib/defnet_ros/../../bin/python3), so it
 # works from a venv without activating it; elsewhere it falls back to the python3 on PATH.

@@ -31,3 +31,45 @@ ur5_driver:                     # defnet_ros/ur5_driver.py: pick-and-place reque
     camera_file: camera.yaml    # the Kinect's mount, for requests in its optical frame
     gripper_timeout_s: 3.0      # topic gripper: a command must settle within this (node clock)
     diagnostics_period_s: 1.0   # /diagnostics, wall time
+
+kinect_ingest:                  # defnet_ros/kinect_ingest.py: Kinect depth -> /defnet/observation (+ mask)
+  ros__parameters:
+    use_sim_time: false         # true on the simulated cell: frames carry sim-time stamps
+    workspace_file: workspace.yaml
+    camera_file: camera.yaml    # intrinsics until camera_info arrives, the mount in base_link, noise
+    max_frame_age_s: 1.0        # older depth frames are dropped (node clock)
+    warning_period_s: 5.0       # at most one warning per drop reason per period
+
+fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal -> /defnet/subgoal, /defnet/plan_info
+  ros__parameters:
+    use_sim_time: false         # true on the simulated cell (stamps are then sim time)
+    model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz): must be set
+    device: cpu                 # cpu or cuda[:N]
+    seed: 0                     # draw among the shortest paths
+    workspace_file: workspace.yaml
+    camera_file: camera.yaml    # Kinect depth goals are made into height maps with its intrinsics and mount
+    publish_plan_image: true    # /defnet/plan_image: current | sub-goal | goal
+
+fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-goal -> /defnet/action (base_link)
+  ros__parameters:
+    use_sim_time: false
+    model_dir: ""               # the same model folder as fpm_planner's
+    device: cpu
+    workspace_file: workspace.yaml
+    camera_file: camera.yaml
+    layer_thickness_m: 0.008    # place height = surface under it + one layer (sim.yaml: two particle radii)
+    buffer_size: 10             # observations (and unmatched sub-goals) kept by stamp
+
+iim_coordinator:                # defnet_ros/iim_coordinator.py: /fold, /fold_cancel, /defnet/status, /defnet/debug_image
+  ros__parameters:
+    use_sim_time: false
+    max_steps: 8                # IIM: most pick-and-places per fold (twice the largest goal tier)
+    min_action_px: 10.0         # IIM: a shorter action ends the fold (observation px, 2.5 mm each; FabricFlowNet's 10)
+    settle_s: 0.5               # an observation is fresh when stamped this long after the arm is home
+    plan_timeout_s: 20.0        # node clock: plan info and action for a fresh observation
+    motion_timeout_s: 120.0     # node clock: the driver's result of one pick-and-place
+    wall_guard_s: 600.0         # wall clock: no wait lasts longer, whatever /clock does
+    status_period_s: 1.0        # /defnet/status, wall time
+    publish_debug_image: true
+    workspace_file: workspace.yaml
+    camera_file: camera.yaml

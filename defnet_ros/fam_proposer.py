@@ -1,0 +1,118 @@
+"""fam_proposer: the FAM (pi_a) as a node: observation + sub-goal -> a pick-and-place in base_link.
+
+A thin node over :meth:`defnet_core.policy.DeFNetPolicy.act` (FlowNet + PickNet; paper, Sec.
+"Foldable action module"). Interfaces (QoS in brackets):
+
+- ``/defnet/observation`` sensor_msgs/Image 32FC1, in [sensor data]: the latest ``buffer_size``
+  observations are kept by stamp (every one: the planner may plan any of them).
+- ``/defnet/subgoal`` sensor_msgs/Image 32FC1, in [reliable, 10]: matched with the observation of
+  the same stamp (either may come first; unmatched ones wait in the buffer).
+- ``/defnet/action`` geometry_msgs/PoseArray, out [reliable, 10]: [grasp, place] TCP positions in
+  ``base_link``, ``header.stamp`` = the sub-goal's (= the observation's). Heights come from the
+  observation: the grasp at the cloth's top at the pick pixel, the place at the top of whatever lies
+  at the place pixel (table or cloth) plus ``layer_thickness_m``, where the held layer comes to
+  rest (the driver refuses a TCP on the table plane itself: its minimum height over the table).
+  Orientations are identity: the driver chooses the top-down grasp. An empty PoseArray of that
+  stamp means no action could be proposed (the log says why), so the coordinator stops at once
+  rather than waiting for its timeout.
+
+Parameters: see config/nodes.yaml, section ``fam_proposer``.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import PoseArray
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
+
+from defnet_core.policy import Action, PolicyInputError
+from defnet_core.workspace import WorkspaceConfig
+from defnet_ros.conversions import ImageFormatError, image_to_numpy, points_to_pose_array
+from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, OBSERVATION_TOPIC, RELIABLE,
+                                       SUBGOAL_TOPIC, bounded_put, declare_policy, stamp_ns)
+from defnet_ros.params import declare
+
+
+def action_to_pose_array(action: Action, height: np.ndarray, layer_thickness_m: float, workspace: WorkspaceConfig,
+                         header: Header) -> PoseArray:
+    """[grasp, place] in base_link: the action's table-frame (x, y) at the heights of the observation
+    ``height`` (metres above the table) at the pick and place pixels, the place one layer higher."""
+    last = height.shape[0] - 1
+    (pick_u, pick_v), (place_u, place_v) = (np.clip(np.floor(uv).astype(int), 0, last)
+                                            for uv in (action.pick_uv, action.place_uv))
+    z = [float(height[pick_v, pick_u]), float(height[place_v, place_u]) + layer_thickness_m]
+    table_points = np.column_stack([np.stack([action.pick_xy, action.place_xy]), z])
+    return points_to_pose_array(workspace.table_to_base(table_points), Header(stamp=header.stamp, frame_id=BASE_FRAME))
+
+
+class FamProposer(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("fam_proposer", **node_kwargs)
+        self.policy, self.workspace, _ = declare_policy(self)
+        self.layer_thickness_m = declare(self, "layer_thickness_m", 0.008,
+                                         "the place is this far above the surface under it: one cloth layer (m)",
+                                         0.0, 0.05)
+        self.buffer_size = declare(self, "buffer_size", 10, "observations (and unmatched sub-goals) kept by stamp",
+                                   1, 1000)
+        self.observations: OrderedDict[int, Image] = OrderedDict()
+        self.subgoals: OrderedDict[int, Image] = OrderedDict()
+        self.actions_published = 0
+        self.action_pub = self.create_publisher(PoseArray, ACTION_TOPIC, RELIABLE)
+        self.create_subscription(Image, OBSERVATION_TOPIC, self.on_observation, qos_profile_sensor_data)
+        self.create_subscription(Image, SUBGOAL_TOPIC, self.on_subgoal, RELIABLE)
+        self.get_logger().info(f"ready: actions on {ACTION_TOPIC} in {BASE_FRAME}")
+
+    def on_observation(self, msg: Image) -> None:
+        key = stamp_ns(msg.header.stamp)
+        subgoal = self.subgoals.pop(key, None)
+        if subgoal is not None:
+            self.propose(msg, subgoal)
+        else:
+            bounded_put(self.observations, key, msg, self.buffer_size)
+
+    def on_subgoal(self, msg: Image) -> None:
+        key = stamp_ns(msg.header.stamp)
+        observation = self.observations.pop(key, None)
+        if observation is not None:
+            self.propose(observation, msg)
+        else:
+            bounded_put(self.subgoals, key, msg, self.buffer_size)
+
+    def propose(self, observation: Image, subgoal: Image) -> None:
+        try:
+            height = image_to_numpy(observation, ("32FC1",))
+            action = self.policy.act(height, image_to_numpy(subgoal, ("32FC1",)))
+        except (ImageFormatError, PolicyInputError) as exc:
+            self.get_logger().warning(f"no action for stamp {stamp_ns(subgoal.header.stamp)}: {exc}")
+            self.action_pub.publish(PoseArray(header=Header(stamp=subgoal.header.stamp, frame_id=BASE_FRAME)))
+            return
+        self.action_pub.publish(action_to_pose_array(action, height, self.layer_thickness_m, self.workspace,
+                                                     subgoal.header))
+        self.actions_published += 1
+        self.get_logger().info(f"action {action.pick_uv.tolist()} -> {action.place_uv.tolist()} px "
+                               f"({action.length_px:.1f} px)")
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:  # (Ctrl-C while the model loads ends quietly too)
+        node = FamProposer()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

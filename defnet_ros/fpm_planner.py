@@ -1,0 +1,110 @@
+"""fpm_planner: the FPM (pi_p) as a node: observation + goal -> the next sub-goal.
+
+A thin node over :meth:`defnet_core.policy.DeFNetPolicy.plan` (VAE + Latent Space Roadmap; paper,
+Sec. "Foldable planning module"). Interfaces (QoS in brackets):
+
+- ``/defnet/goal_image`` sensor_msgs/Image, in [reliable, transient local, 1]: a 32FC1 height map of
+  the observation's size, or a Kinect depth image (16UC1 mm / 32FC1 m at the depth stream's size)
+  made into one (:class:`~defnet_ros.graph_messages.GoalDecoder`). A bad goal is kept as its reason:
+  every plan info then says it.
+- ``/defnet/observation`` sensor_msgs/Image 32FC1, in [sensor data, newest only].
+- ``/defnet/subgoal`` sensor_msgs/Image 32FC1, out [reliable, 10]: the plan's first sub-goal, with
+  the observation's header (stamp), only when a non-empty plan was made.
+- ``/defnet/plan_info`` diagnostic_msgs/DiagnosticArray, out [reliable, 10]: one per observation,
+  ``header.stamp`` = the observation's (format in :mod:`defnet_ros.graph_messages`).
+- ``/defnet/plan_image`` sensor_msgs/Image bgr8, out [sensor data]: current | sub-goal | goal.
+
+Parameters: see config/nodes.yaml, section ``fpm_planner``.
+"""
+
+from __future__ import annotations
+
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from defnet_core.lsr import NoPathError
+from defnet_core.policy import PolicyInputError
+from defnet_ros.conversions import ImageFormatError, image_to_numpy, numpy_to_image
+from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, LATEST_SENSOR, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC,
+                                       PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC, GoalDecoder, GoalImageError,
+                                       PlanInfo, declare_policy, panels_image, stamp_ns)
+from defnet_ros.params import declare
+
+
+class FpmPlanner(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("fpm_planner", **node_kwargs)
+        seed = declare(self, "seed", 0, "seed of the draw among shortest paths", 0, 2**31 - 1)
+        self.policy, workspace, kinect = declare_policy(self, seed)
+        self.publish_plan_image = declare(self, "publish_plan_image", True, "publish /defnet/plan_image")
+        self.goal_decoder = GoalDecoder(workspace, kinect)
+        self.goal = None              # (S, S) height map of the latest good goal
+        self.goal_error = "no goal received on " + GOAL_TOPIC
+        self.goal_stamp_ns = 0
+        self.goal_received = False
+        self.subgoal_pub = self.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
+        self.plan_info_pub = self.create_publisher(DiagnosticArray, PLAN_INFO_TOPIC, RELIABLE)
+        self.plan_image_pub = self.create_publisher(Image, PLAN_IMAGE_TOPIC, qos_profile_sensor_data)
+        self.create_subscription(Image, GOAL_TOPIC, self.on_goal, GOAL_QOS)
+        self.create_subscription(Image, OBSERVATION_TOPIC, self.on_observation, LATEST_SENSOR)
+        self.get_logger().info(f"ready: roadmap of {len(self.policy.roadmap.node_latents)} nodes")
+
+    def on_goal(self, msg: Image) -> None:
+        self.goal_stamp_ns, self.goal_received = stamp_ns(msg.header.stamp), True
+        try:
+            self.goal, self.goal_error = self.goal_decoder(msg), ""
+            self.get_logger().info(f"new goal: {int(self.goal_decoder.mask(self.goal).sum())} cloth pixels")
+        except GoalImageError as exc:
+            self.goal, self.goal_error = None, str(exc)
+            self.get_logger().warning(self.goal_error)
+
+    def on_observation(self, msg: Image) -> None:
+        info, subgoal, current = self.plan(msg)
+        if subgoal is not None:
+            self.subgoal_pub.publish(numpy_to_image(subgoal, "32FC1", msg.header))
+        self.plan_info_pub.publish(info.to_msg(msg.header))
+        if self.publish_plan_image and current is not None:
+            picture = panels_image([("current", current), ("sub-goal", subgoal), ("goal", self.goal)])
+            self.plan_image_pub.publish(numpy_to_image(picture, "bgr8", msg.header))
+
+    def plan(self, msg: Image):
+        """(PlanInfo, the first sub-goal or None, the observation's height map or None)."""
+        goal_stamp_ns = self.goal_stamp_ns
+        if self.goal is None:
+            outcome = "bad_goal" if self.goal_received else "no_goal"
+            return PlanInfo(outcome, self.goal_error, goal_stamp_ns=goal_stamp_ns), None, None
+        try:
+            current = image_to_numpy(msg, expected_encodings=("32FC1",))
+            plan = self.policy.plan(current, self.goal)
+        except (ImageFormatError, PolicyInputError) as exc:
+            return PlanInfo("bad_observation", f"observation refused: {exc}", goal_stamp_ns=goal_stamp_ns), None, None
+        except NoPathError as exc:
+            return PlanInfo("no_path", str(exc), goal_stamp_ns=goal_stamp_ns), None, current
+        meta = dict(steps_remaining=len(plan), n_shortest_paths=plan.n_shortest_paths, start_node=plan.start_node,
+                    goal_node=plan.goal_node, goal_distance=plan.goal_distance, goal_stamp_ns=goal_stamp_ns)
+        if plan.is_empty:
+            return PlanInfo("plan_empty", f"start node {plan.start_node} is the goal node", **meta), None, current
+        return (PlanInfo("planned", f"path {plan.path}, one of {plan.n_shortest_paths} shortest", **meta),
+                plan.subgoal(0), current)
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = None
+    try:  # (Ctrl-C while the model loads ends quietly too)
+        node = FpmPlanner()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

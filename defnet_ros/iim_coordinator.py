@@ -1,0 +1,426 @@
+"""iim_coordinator: the IIM loop (paper, Sec. "Iterative interactive module") over the node graph.
+
+The ROS counterpart of :func:`defnet_core.policy.run_iim`: each step takes a fresh observation (one
+stamped after the arm is back home and the towel had ``settle_s`` to settle), the planner's answer
+for it (plan info + sub-goal) and the proposer's action for it, all matched by the observation's
+stamp, sends the action to ur5_driver and waits for its result; it stops when the plan is empty, the
+action is shorter than ``min_action_px``, or after ``max_steps`` actions (the IIM's three
+conditions: the fold succeeded), or when something fails (it then answers false with the reason).
+Interfaces (QoS in brackets):
+
+- ``/fold`` std_srvs/Trigger: runs one fold to the latest goal and answers when it ends: ``success``
+  and ``message`` "<n> step(s), final IoU <iou> to the goal, stopped: <reason> (<detail>)". Refused
+  at once (success false, nothing moves) while a fold runs, without a goal, or with a goal image
+  that is not a goal (encoding, size, NaN, no cloth, outside the workspace).
+- ``/fold_cancel`` std_srvs/Trigger: stops the fold between actions; during a motion it also calls
+  ``/ur5_driver/stop`` at once. The fold answers false, reason ``cancelled``.
+- in: ``/defnet/goal_image`` [reliable, transient local, 1] (see GoalDecoder), ``/defnet/observation``
+  [sensor data], ``/defnet/plan_info`` and ``/defnet/subgoal`` (fpm_planner), ``/defnet/action``
+  (fam_proposer), ``/ur5_driver/result`` [reliable, 10].
+- out: ``/ur5_driver/pick_place`` geometry_msgs/PoseArray [reliable, 10] (stamp = the observation's),
+  ``/defnet/status`` std_msgs/String [reliable, transient local, 1]: one human-readable line on every
+  change and every ``status_period_s`` of wall time; ``/defnet/debug_image`` bgr8 [sensor data]:
+  current (with the action's arrow) | sub-goal | goal, at every step and at the end.
+
+Threads: a MultiThreadedExecutor; ``/fold`` runs in a reentrant callback group (so a second call is
+answered while the first runs), the inputs, ``/fold_cancel``, the driver's stop client and the status
+timer each in a group of their own, so the fold's waits never block what they wait for. Every wait
+has a timeout in the node's clock (simulated time with ``use_sim_time``) and a wall-clock guard
+(``wall_guard_s``) so that a frozen /clock cannot hang a fold.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import PoseArray
+from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException, MultiThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from rclpy.time import Time
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header, String
+from std_srvs.srv import Trigger
+
+from defnet_core.metrics import mask_iou
+from defnet_core.perception import KinectConfig
+from defnet_core.workspace import WorkspaceConfig
+from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
+                                    pose_array_to_points)
+from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE,
+                                       GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
+                                       SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
+                                       stamp_ns)
+from defnet_ros.params import declare
+from defnet_ros.ur5_driver import REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
+
+BUFFER_SIZE = 20  # messages of each input kept by stamp: a few seconds of camera frames
+# Why a fold ended: the IIM's own stops (success) and the failures.
+IIM_STOPS = ("plan_empty", "action_too_short", "max_steps")
+
+
+class FoldAborted(Exception):
+    """Ends a fold early: ``reason`` (a word) and ``detail`` (what happened)."""
+
+    def __init__(self, reason: str, detail: str):
+        super().__init__(f"{reason}: {detail}")
+        self.reason, self.detail = reason, detail
+
+
+@dataclass
+class FoldReport:
+    steps: int
+    reason: str
+    detail: str
+    iou: float | None
+
+    @property
+    def success(self) -> bool:
+        return self.reason in IIM_STOPS
+
+    @property
+    def message(self) -> str:
+        iou = f"{self.iou:.3f}" if self.iou is not None else "n/a (no observation)"
+        return f"{self.steps} step(s), final IoU {iou} to the goal, stopped: {self.reason} ({self.detail})"
+
+
+@dataclass
+class Goal:
+    height: np.ndarray
+    mask: np.ndarray
+    stamp_ns: int
+
+
+class IimCoordinator(Node):
+    def __init__(self, **node_kwargs):
+        super().__init__("iim_coordinator", **node_kwargs)
+        self.max_steps = declare(self, "max_steps", 8, "IIM: most pick-and-places per fold", 1, 100)
+        self.min_action_px = declare(self, "min_action_px", 10.0,
+                                     "IIM: an action shorter than this (observation px) ends the fold", 0.0, 1000.0)
+        self.settle_s = declare(self, "settle_s", 0.5,
+                                "an observation is fresh when stamped this long after the arm is home (node clock)",
+                                0.0, 60.0)
+        self.plan_timeout_s = declare(self, "plan_timeout_s", 20.0,
+                                      "wait for a fresh observation's plan info and action (node clock)", 0.1, 3600.0)
+        self.motion_timeout_s = declare(self, "motion_timeout_s", 120.0,
+                                        "wait for the driver's result of one pick-and-place (node clock)", 1.0, 3600.0)
+        self.wall_guard_s = declare(self, "wall_guard_s", 600.0,
+                                    "no single wait lasts longer than this in wall time (guards a frozen /clock)",
+                                    1.0, 86400.0)
+        status_period_s = declare(self, "status_period_s", 1.0, "/defnet/status period in wall time", 0.05, 60.0)
+        self.publish_debug_image = declare(self, "publish_debug_image", True, "publish /defnet/debug_image")
+        workspace = WorkspaceConfig.load(declare(self, "workspace_file", "workspace.yaml",
+                                                 "workspace YAML (table pose, ROI)"))
+        kinect = KinectConfig.load(declare(self, "camera_file", "camera.yaml",
+                                           "camera YAML (Kinect goals, cloth threshold)"))
+        self.workspace = workspace
+        self.goal_decoder = GoalDecoder(workspace, kinect)
+
+        # inputs, by stamp (ns), guarded by _inputs; the fold thread waits on it
+        self._inputs = threading.Condition()
+        self.observations: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.plan_infos: OrderedDict[int, PlanInfo] = OrderedDict()
+        self.subgoals: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.actions: OrderedDict[int, np.ndarray] = OrderedDict()
+        self.results: OrderedDict[int, tuple[bool, str, str]] = OrderedDict()
+        self.goal: Goal | None = None
+        self.goal_error = f"no goal received on {GOAL_TOPIC}"
+
+        self._state = threading.Lock()  # guards _running, _motion_stamp, _status
+        self._running = False
+        self._motion_stamp: int | None = None
+        self._cancel = threading.Event()
+        self._status = "idle"
+
+        inputs = MutuallyExclusiveCallbackGroup()
+        self.create_subscription(Image, GOAL_TOPIC, self.on_goal, GOAL_QOS, callback_group=inputs)
+        self.create_subscription(Image, OBSERVATION_TOPIC, self.on_observation, qos_profile_sensor_data,
+                                 callback_group=inputs)
+        self.create_subscription(DiagnosticArray, PLAN_INFO_TOPIC, self.on_plan_info, RELIABLE, callback_group=inputs)
+        self.create_subscription(Image, SUBGOAL_TOPIC, self.on_subgoal, RELIABLE, callback_group=inputs)
+        self.create_subscription(PoseArray, ACTION_TOPIC, self.on_action, RELIABLE, callback_group=inputs)
+        self.create_subscription(DiagnosticArray, RESULT_TOPIC, self.on_result, RELIABLE, callback_group=inputs)
+        self.request_pub = self.create_publisher(PoseArray, REQUEST_TOPIC, RELIABLE)
+        self.status_pub = self.create_publisher(String, STATUS_TOPIC, GOAL_QOS)
+        self.debug_pub = self.create_publisher(Image, DEBUG_IMAGE_TOPIC, qos_profile_sensor_data)
+        self.stop_client = self.create_client(Trigger, STOP_SERVICE, callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_service(Trigger, FOLD_SERVICE, self.on_fold, callback_group=ReentrantCallbackGroup())
+        self.create_service(Trigger, FOLD_CANCEL_SERVICE, self.on_cancel,
+                            callback_group=MutuallyExclusiveCallbackGroup())
+        self.create_timer(status_period_s, self.publish_status, callback_group=MutuallyExclusiveCallbackGroup(),
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.set_status("idle")
+        self.get_logger().info(f"ready: {FOLD_SERVICE} and {FOLD_CANCEL_SERVICE}")
+
+    # --- inputs ------------------------------------------------------------------------------------
+    def _put(self, buffer: OrderedDict, stamp, value) -> None:
+        with self._inputs:
+            bounded_put(buffer, stamp_ns(stamp), value, BUFFER_SIZE)
+            self._inputs.notify_all()
+
+    def on_goal(self, msg: Image) -> None:
+        try:
+            height = self.goal_decoder(msg)
+        except GoalImageError as exc:
+            with self._inputs:
+                self.goal, self.goal_error = None, str(exc)
+            self.get_logger().warning(str(exc))
+            return
+        with self._inputs:
+            self.goal = Goal(height, self.goal_decoder.mask(height), stamp_ns(msg.header.stamp))
+            self.goal_error = ""
+        self.get_logger().info(f"new goal: {int(self.goal.mask.sum())} cloth pixels")
+
+    def on_observation(self, msg: Image) -> None:
+        try:
+            self._put(self.observations, msg.header.stamp, image_to_numpy(msg, ("32FC1",)))
+        except ImageFormatError as exc:
+            self.get_logger().warning(f"observation dropped: {exc}", throttle_duration_sec=5.0)
+
+    def on_plan_info(self, msg: DiagnosticArray) -> None:
+        try:
+            self._put(self.plan_infos, msg.header.stamp, PlanInfo.from_msg(msg))
+        except ValueError as exc:
+            self.get_logger().warning(f"plan info dropped: {exc}", throttle_duration_sec=5.0)
+
+    def on_subgoal(self, msg: Image) -> None:
+        try:
+            self._put(self.subgoals, msg.header.stamp, image_to_numpy(msg, ("32FC1",)))
+        except ImageFormatError as exc:
+            self.get_logger().warning(f"sub-goal dropped: {exc}", throttle_duration_sec=5.0)
+
+    def on_action(self, msg: PoseArray) -> None:
+        self._put(self.actions, msg.header.stamp, pose_array_to_points(msg))
+
+    def on_result(self, msg: DiagnosticArray) -> None:
+        try:
+            self._put(self.results, msg.header.stamp, parse_result(msg))
+        except ValueError as exc:
+            self.get_logger().warning(f"driver result dropped: {exc}")
+
+    # --- services ----------------------------------------------------------------------------------
+    def on_fold(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._state:
+            busy = self._running
+            if not busy:
+                self._running = True
+                self._cancel.clear()  # under the lock: a cancel from now on is this fold's
+        if busy:
+            response.success, response.message = False, "refused: a fold is already running"
+            return response
+        try:
+            with self._inputs:
+                goal, goal_error = self.goal, self.goal_error
+            if goal is None:
+                response.success, response.message = False, f"refused: {goal_error}"
+                return response
+            report = self.fold(goal)
+            response.success, response.message = report.success, report.message
+            if report.success:  # (rclpy refuses one call site logging at two severities)
+                self.get_logger().info(f"fold: {report.message}")
+            else:
+                self.get_logger().warning(f"fold: {report.message}")
+            self.set_status(f"idle; last fold: {report.message}")
+            return response
+        finally:
+            with self._state:
+                self._running = False
+
+    def on_cancel(self, request: Trigger.Request, response: Trigger.Response) -> Trigger.Response:
+        with self._state:
+            running, motion = self._running, self._motion_stamp
+        if not running:
+            response.success, response.message = False, "no fold is running"
+            return response
+        self._cancel.set()
+        with self._inputs:
+            self._inputs.notify_all()
+        if motion is not None:
+            self.stop_arm("cancelled on " + FOLD_CANCEL_SERVICE)
+        response.success = True
+        response.message = "cancelling: the arm is being stopped" if motion is not None else \
+            "cancelling before the next action"
+        return response
+
+    def stop_arm(self, why: str) -> None:
+        """Ask the driver to halt now (not waited for: the result of the motion says it stopped)."""
+        self.get_logger().warning(f"stopping the arm: {why}")
+        if self.stop_client.service_is_ready():
+            self.stop_client.call_async(Trigger.Request())
+        else:
+            self.get_logger().error(f"{STOP_SERVICE} is not available: the driver may be down")
+
+    # --- the IIM loop --------------------------------------------------------------------------------
+    def fold(self, goal: Goal) -> FoldReport:
+        steps, current = 0, None
+        ready_ns = self.now_ns()
+        try:
+            while True:
+                self.set_status(f"folding: step {steps + 1}/{self.max_steps}: waiting for a plan")
+                stamp, info, points = self.next_step(ready_ns, goal)
+                with self._inputs:
+                    current = self.observations[stamp]
+                if info.outcome == "plan_empty":
+                    raise FoldAborted("plan_empty", info.message)
+                if not info.ok:
+                    raise FoldAborted(info.outcome, f"fpm_planner: {info.message}")
+                if len(points) != 2:
+                    raise FoldAborted("no_action", "fam_proposer proposed no action (its log says why)")
+                length_px = float(np.linalg.norm(points[1, :2] - points[0, :2])) / self.workspace.metres_per_pixel
+                with self._inputs:
+                    subgoal = self.subgoals.get(stamp)
+                self.publish_debug(current, subgoal, goal, points)
+                if length_px < self.min_action_px:
+                    raise FoldAborted("action_too_short", f"{length_px:.1f} px < {self.min_action_px} px")
+                if self._cancel.is_set():
+                    raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} before action {steps + 1}")
+                self.execute(stamp, points, steps)
+                steps += 1
+                ready_ns = self.now_ns()
+                if steps >= self.max_steps:
+                    current = self.fresh_observation(ready_ns)
+                    raise FoldAborted("max_steps", f"{steps} action(s) executed")
+        except FoldAborted as end:
+            reason, detail = end.reason, end.detail
+        if current is None:  # it ended before its first plan: the latest observation is the state
+            with self._inputs:
+                current = next(reversed(self.observations.values()), None)
+        iou = mask_iou(self.goal_decoder.mask(current), goal.mask) if current is not None else None
+        self.publish_debug(current, None, goal, None)
+        return FoldReport(steps, reason, detail, iou)
+
+    def next_step(self, ready_ns: int, goal: Goal) -> tuple[int, PlanInfo, np.ndarray | None]:
+        """(stamp, plan info, action points or None) of the first observation stamped ``settle_s``
+        after ``ready_ns`` that the planner answered for this goal and, when it planned a step, the
+        proposer too. Any such frame will do: the planner skips frames while busy, and a best-effort
+        frame may reach one node and not the other."""
+        fresh_ns = ready_ns + int(self.settle_s * 1e9)
+
+        def answered():
+            for stamp, info in self.plan_infos.items():
+                if (stamp <= fresh_ns or stamp not in self.observations or info.outcome == "no_goal"
+                        or info.goal_stamp_ns != goal.stamp_ns):
+                    continue
+                if info.outcome != "planned":
+                    return stamp, info, None
+                if stamp in self.actions:
+                    return stamp, info, self.actions[stamp]
+            return None
+
+        try:
+            return self.wait_for(answered, self.plan_timeout_s, "plan for a fresh observation")
+        except FoldAborted as exc:
+            if exc.reason != "timeout":
+                raise
+            with self._inputs:
+                fresh = [s for s in self.observations if s > fresh_ns]
+                planned = [s for s in fresh if s in self.plan_infos and self.plan_infos[s].outcome == "planned"]
+            why = ("plans but no action arrived: is fam_proposer running?" if planned else
+                   "fresh observations but no plan info for this goal arrived: is fpm_planner running?" if fresh else
+                   f"no fresh observation on {OBSERVATION_TOPIC}: camera or kinect_ingest down?")
+            raise FoldAborted("timeout", f"{exc.detail}; {why}") from None
+
+    def fresh_observation(self, ready_ns: int) -> np.ndarray:
+        fresh_ns = ready_ns + int(self.settle_s * 1e9)
+        return self.wait_for(lambda: next((o for s, o in self.observations.items() if s > fresh_ns), None),
+                             self.plan_timeout_s, "fresh observation", cancellable=False)
+
+    def execute(self, stamp: int, points: np.ndarray, step: int) -> None:
+        """One pick-and-place through the driver; FoldAborted unless it succeeded."""
+        request = points_to_pose_array(points, Header(stamp=Time(nanoseconds=stamp).to_msg(), frame_id=BASE_FRAME))
+        with self._state:
+            self._motion_stamp = stamp
+        self.set_status(f"folding: step {step + 1}/{self.max_steps}: the arm executes the action")
+        try:
+            # a reliable, volatile request reaches only a driver already matched: wait for the match
+            # (just after start-up, or a driver restart, discovery may still be under way)
+            self.wait_for(lambda: True if self.request_pub.get_subscription_count() > 0 else None,
+                          self.plan_timeout_s, f"ur5_driver subscribed to {REQUEST_TOPIC}")
+            self.request_pub.publish(request)
+            try:
+                success, outcome, message = self.wait_for(lambda: self.results.get(stamp), self.motion_timeout_s,
+                                                          "result from ur5_driver", cancellable=False)
+            except FoldAborted as exc:
+                self.stop_arm(exc.detail)
+                raise
+        finally:
+            with self._state:
+                self._motion_stamp = None
+        if outcome == "stopped" and self._cancel.is_set():
+            raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} during action {step + 1}: {message}")
+        if not success:
+            raise FoldAborted(f"driver_{outcome.replace(' ', '_')}", f"ur5_driver: {message}")
+
+    def wait_for(self, find, timeout_s: float, what: str, cancellable: bool = True):
+        """``find()`` (called under the input lock) once it is not None; FoldAborted after ``timeout_s``
+        of the node's clock, after ``wall_guard_s`` of wall time, on cancel (if ``cancellable``) or at
+        shutdown."""
+        start_clock, start_wall = self.now_ns(), time.monotonic()
+        with self._inputs:
+            while True:
+                found = find()
+                if found is not None:
+                    return found
+                if cancellable and self._cancel.is_set():
+                    raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} while waiting for {what}")
+                waited = (self.now_ns() - start_clock) * 1e-9
+                if waited >= timeout_s:
+                    raise FoldAborted("timeout", f"no {what} within {timeout_s:g} s (node clock)")
+                if time.monotonic() - start_wall >= self.wall_guard_s:
+                    raise FoldAborted("timeout", f"no {what} within the wall-clock guard of {self.wall_guard_s:g} s; "
+                                                 f"the node clock advanced {waited:.1f} s (is /clock frozen?)")
+                if not self.context.ok():
+                    raise FoldAborted("shutdown", f"shutting down while waiting for {what}")
+                self._inputs.wait(timeout=0.05)
+
+    def now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    # --- status and pictures -------------------------------------------------------------------------
+    def set_status(self, text: str) -> None:
+        with self._state:
+            self._status = text
+        self.publish_status()
+
+    def publish_status(self) -> None:
+        with self._state:
+            text = self._status
+        with self._inputs:
+            goal = "goal set" if self.goal is not None else f"goal: {self.goal_error}"
+        self.status_pub.publish(String(data=f"{text} [{goal}]"))
+
+    def publish_debug(self, current, subgoal, goal: Goal, points) -> None:
+        if not self.publish_debug_image or current is None:
+            return
+        arrow = None
+        if points is not None:
+            arrow = self.workspace.table_to_pixel(self.workspace.base_to_table(points)[:, :2]) + 0.5
+        picture = panels_image([("current", current), ("sub-goal", subgoal), ("goal", goal.height)], arrow)
+        self.debug_pub.publish(numpy_to_image(picture, "bgr8", Header(stamp=self.get_clock().now().to_msg())))
+
+
+def main(args=None):
+    rclpy.init(args=args)
+    node = IimCoordinator()
+    executor = MultiThreadedExecutor(num_threads=6)
+    executor.add_node(node)
+    try:
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,126 @@
+"""fam_proposer in-process: observation + sub-goal of one stamp -> [grasp, place] in base_link.
+
+The expected action is the policy's own (DeFNetPolicy.act on the same model folder and images), so
+what is checked here is the node's part: matching by stamp in either order, the buffer, the table
+-> base_link transform (workspace.yaml: table origin (0.45, 0, 0) in base_link, yaw 0, so base_link
+= table + (0.45, 0, 0)) and the empty answer when no action can be proposed.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from pathlib import Path
+
+import numpy as np
+import pytest
+from geometry_msgs.msg import PoseArray
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+
+from defnet_core.bench_policy import synthetic_observations
+from defnet_core.policy import DeFNetPolicy, PolicyConfig
+from defnet_core.workspace import WorkspaceConfig
+from defnet_ros.conversions import numpy_to_image, pose_array_to_points
+from defnet_ros.fam_proposer import FamProposer
+from defnet_ros.graph_messages import ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC
+
+
+def _planner_test():
+    """test_fpm_planner's helpers (the test tree has no package to import them from)."""
+    spec = importlib.util.spec_from_file_location("fpm_planner_test", Path(__file__).with_name("test_fpm_planner.py"))
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+helpers = _planner_test()
+BUFFER = 3
+
+
+@pytest.fixture(scope="module")
+def towels():
+    flat, folded = synthetic_observations(WorkspaceConfig.load().image_size_px)
+    return flat.height, folded.height
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory, towels):
+    return helpers.build_tiny_model(tmp_path_factory.mktemp("model"), list(towels))
+
+
+@pytest.fixture
+def graph(model_dir):
+    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("buffer_size", value=BUFFER)]
+    graph = helpers.Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
+    graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
+    graph.subgoals = graph.peer.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
+    graph.actions = graph.listen(ACTION_TOPIC, PoseArray, RELIABLE)
+    graph.spin_until(lambda: graph.observations.get_subscription_count() and graph.subgoals.get_subscription_count(),
+                     what="the proposer's subscriptions")
+    yield graph
+    graph.close()
+
+
+def send_observation(graph, height, sec: int) -> None:
+    """Publish (best effort) until the proposer holds it, or used it."""
+    msg = numpy_to_image(height, "32FC1", helpers.header(sec))
+    key = sec * 10**9
+
+    def held():
+        graph.observations.publish(msg)
+        return key in graph.node.observations or any(a.header.stamp.sec == sec for a in graph.actions)
+
+    graph.spin_until(held, what=f"observation {sec} at the proposer")
+
+
+def action_for(graph, sec: int) -> PoseArray:
+    graph.spin_until(lambda: [a for a in graph.actions if a.header.stamp.sec == sec], what=f"action {sec}")
+    return [a for a in graph.actions if a.header.stamp.sec == sec][0]
+
+
+def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, towels):
+    flat, folded = towels
+    send_observation(graph, flat, 1)
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(1)))
+
+    msg = action_for(graph, 1)
+
+    expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, folded)
+    assert msg.header.frame_id == "base_link" and len(msg.poses) == 2
+    grasp, place = pose_array_to_points(msg)
+    # the grasp on the towel's top (8 mm), the place one layer (8 mm) above the surface under it
+    (pu, pv), (qu, qv) = expected.pick_uv.astype(int), expected.place_uv.astype(int)
+    assert flat[pv, pu] == pytest.approx(0.008)
+    np.testing.assert_allclose(grasp, [expected.pick_xy[0] + 0.45, expected.pick_xy[1], 0.008], atol=1e-6)
+    np.testing.assert_allclose(place, [expected.place_xy[0] + 0.45, expected.place_xy[1], flat[qv, qu] + 0.008],
+                               atol=1e-6)
+
+
+def test_a_sub_goal_before_its_observation_waits_for_it(graph, towels):
+    flat, folded = towels
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(2)))
+    graph.spin_until(lambda: 2 * 10**9 in graph.node.subgoals, what="the sub-goal to be buffered")
+    assert graph.actions == []
+
+    send_observation(graph, flat, 2)
+
+    assert len(action_for(graph, 2).poses) == 2
+
+
+def test_only_the_latest_observations_are_kept(graph, towels):
+    flat, folded = towels
+    for sec in range(10, 10 + BUFFER + 2):
+        send_observation(graph, flat, sec)
+    assert list(graph.node.observations) == [sec * 10**9 for sec in range(12, 12 + BUFFER)]
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(10)))  # its observation is gone
+    graph.spin_until(lambda: 10 * 10**9 in graph.node.subgoals, what="the sub-goal to be buffered")
+    assert graph.actions == []
+
+
+def test_no_cloth_in_view_is_answered_with_an_empty_action(graph, towels):
+    _, folded = towels
+    send_observation(graph, np.zeros_like(folded), 3)
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(3)))
+
+    assert action_for(graph, 3).poses == []

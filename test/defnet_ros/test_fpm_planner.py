@@ -1,0 +1,224 @@
+"""fpm_planner in-process: a peer node publishes goal and observations, the planner answers each
+observation with plan info of the same stamp (and a sub-goal when there is a step to take).
+
+The model is a tiny random-weight one whose roadmap is a chain of one node per given height map
+(:func:`build_tiny_model`, also used by the other defnet_ros tests), so plans between those height
+maps are known by hand: flat -> folded is one step whose sub-goal is the goal image itself.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+import torch
+from diagnostic_msgs.msg import DiagnosticArray
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
+
+from defnet_core.bench_policy import random_models, synthetic_observations
+from defnet_core.lsr import LSRConfig, Roadmap
+from defnet_core.perception import HeightMapper, KinectConfig
+from defnet_core.policy import DeFNetPolicy
+from defnet_core.workspace import WorkspaceConfig
+from defnet_ros.conversions import image_to_numpy, numpy_to_image
+from defnet_ros.fpm_planner import FpmPlanner
+from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC,
+                                       RELIABLE, SUBGOAL_TOPIC, PlanInfo)
+
+TINY = {"vae": {"image_size": 32, "latent_dim": 4, "widths": (4, 8, 8, 8), "fc_dim": 16},
+        "flownet": {"widths": (2, 4, 4, 4, 4)}, "picknet": {"channels": 4}}
+
+
+def build_tiny_model(folder: Path, heights: list[np.ndarray], seed: int = 0) -> Path:
+    """A model folder of random tiny modules whose roadmap is the chain heights[0] - heights[1] - ...,
+    one node at each height map's own latent."""
+    torch.set_num_threads(1)
+    models = random_models(TINY, seed=seed)
+    with torch.inference_mode():
+        latents = models["vae"].eval().encode(torch.from_numpy(np.stack(heights).astype(np.float32)))[0]
+    latents = latents.double().numpy()
+    n = len(latents)
+    roadmap = Roadmap(latents, np.ones(n, dtype=np.int64), np.array([[i, i + 1] for i in range(n - 1)]),
+                      np.ones(n - 1, dtype=np.int64), {}, 0.0, LSRConfig())
+    DeFNetPolicy(models["vae"], models["flownet"], models["picknet"], roadmap, workspace=WorkspaceConfig.load()
+                 ).save(folder)
+    return folder
+
+
+class Peer:
+    """The node under test and a peer node on one executor, in a context of their own."""
+
+    def __init__(self, make_node):
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = make_node(self.context)
+        self.peer = rclpy.create_node("peer", context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.peer)
+        self.received: dict[str, list] = {}
+
+    def listen(self, topic: str, msg_type, qos) -> list:
+        self.received[topic] = []
+        self.peer.create_subscription(msg_type, topic, self.received[topic].append, qos)
+        return self.received[topic]
+
+    def spin_until(self, condition, timeout_s: float = 10.0, what: str = "") -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            assert time.monotonic() < deadline, f"timed out waiting for {what}"
+            self.executor.spin_once(timeout_sec=0.02)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.peer.destroy_node()
+        rclpy.try_shutdown(context=self.context)
+
+
+def header(sec: int) -> Header:
+    h = Header(frame_id="defnet_table")
+    h.stamp.sec = sec
+    return h
+
+
+@pytest.fixture(scope="module")
+def towels():
+    flat, folded = synthetic_observations(WorkspaceConfig.load().image_size_px)
+    return flat.height, folded.height
+
+
+@pytest.fixture(scope="module")
+def model_dir(tmp_path_factory, towels):
+    return build_tiny_model(tmp_path_factory.mktemp("model"), list(towels))
+
+
+@pytest.fixture
+def graph(model_dir):
+    graph = Peer(lambda context: FpmPlanner(context=context,
+                                            parameter_overrides=[Parameter("model_dir", value=str(model_dir))]))
+    graph.goals = graph.peer.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
+    graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
+    graph.subgoals = graph.listen(SUBGOAL_TOPIC, Image, RELIABLE)
+    graph.infos = graph.listen(PLAN_INFO_TOPIC, DiagnosticArray, RELIABLE)
+    graph.pictures = graph.listen(PLAN_IMAGE_TOPIC, Image, qos_profile_sensor_data)
+    yield graph
+    graph.close()
+
+
+def set_goal(graph, msg: Image) -> None:
+    graph.goals.publish(msg)
+    graph.spin_until(lambda: graph.node.goal_stamp_ns == msg.header.stamp.sec * 10**9, what="the goal")
+
+
+def ask(graph, height: np.ndarray, sec: int) -> PlanInfo:
+    """Publish an observation stamped ``sec`` until the planner answers it; its PlanInfo."""
+    msg = numpy_to_image(height, "32FC1", header(sec))
+
+    def answered():
+        graph.observations.publish(msg)  # best effort: repeat until one arrives
+        return [i for i in graph.infos if i.header.stamp.sec == sec]
+
+    graph.spin_until(answered, what=f"plan info stamped {sec}")
+    return PlanInfo.from_msg(answered()[0])
+
+
+def test_a_one_step_plan_gives_the_goal_as_sub_goal_with_the_observation_stamp(graph, towels):
+    flat, folded = towels
+    set_goal(graph, numpy_to_image(folded, "32FC1", header(1)))
+
+    info = ask(graph, flat, sec=5)
+
+    assert info.outcome == "planned" and info.ok
+    assert (info.steps_remaining, info.n_shortest_paths, info.start_node, info.goal_node) == (1, 1, 0, 1)
+    assert info.goal_stamp_ns == 10**9
+    graph.spin_until(lambda: graph.subgoals and graph.pictures, what="the sub-goal and the plan image")
+    subgoal = graph.subgoals[0]
+    assert subgoal.header.stamp.sec == 5 and subgoal.encoding == "32FC1"
+    np.testing.assert_array_equal(image_to_numpy(subgoal), folded)  # the last sub-goal is the goal itself
+    picture = graph.pictures[0]
+    assert (picture.encoding, picture.width, picture.height) == ("bgr8", 600, 200)
+
+
+def test_the_goal_state_gives_the_empty_plan_and_no_sub_goal(graph, towels):
+    _, folded = towels
+    set_goal(graph, numpy_to_image(folded, "32FC1", header(2)))
+
+    info = ask(graph, folded, sec=6)
+
+    assert (info.outcome, info.steps_remaining, info.start_node, info.goal_node) == ("plan_empty", 0, 1, 1)
+    assert graph.subgoals == []
+
+
+def test_no_goal_and_bad_goals_are_reported_per_observation(graph, towels):
+    flat, folded = towels
+    info = ask(graph, flat, sec=7)
+    assert (info.outcome, info.ok) == ("no_goal", False) and GOAL_TOPIC in info.message
+
+    set_goal(graph, numpy_to_image(folded[:100, :100].copy(), "32FC1", header(3)))
+    info = ask(graph, flat, sec=8)
+    assert info.outcome == "bad_goal" and "100x100" in info.message
+
+    nan_goal = folded.copy()
+    nan_goal[50, 50] = np.nan
+    set_goal(graph, numpy_to_image(nan_goal, "32FC1", header(4)))
+    info = ask(graph, flat, sec=9)
+    assert info.outcome == "bad_goal" and "NaN" in info.message
+
+    set_goal(graph, numpy_to_image(np.zeros_like(folded), "32FC1", header(10)))
+    assert "empty" in ask(graph, flat, sec=11).message
+
+    set_goal(graph, numpy_to_image((folded * 1000).astype(np.uint16), "16UC1", header(12)))
+    assert "encoding '16UC1'" in ask(graph, flat, sec=13).message
+    assert graph.subgoals == []
+
+
+def test_a_bad_observation_is_reported(graph, towels):
+    flat, folded = towels
+    set_goal(graph, numpy_to_image(folded, "32FC1", header(14)))
+    info = ask(graph, flat[:50, :50].copy(), sec=15)
+    assert info.outcome == "bad_observation" and "200x200" in info.message
+
+
+def test_a_kinect_depth_goal_is_made_into_a_height_map(graph):
+    """A 512x424 16UC1 depth image of a raised square (a synthetic towel seen by the configured
+    Kinect): the planner's goal is HeightMapper's height map of it."""
+    kinect, workspace = KinectConfig.load(), WorkspaceConfig.load()
+    intrinsics, extrinsics = kinect.depth.intrinsics, kinect.mount.extrinsics
+    # depth of the table plane (z = 0 in the table frame) along every pixel's ray, and 10 mm nearer
+    # the camera where the ray meets the table inside the middle 0.2 m square
+    u, v = np.meshgrid(np.arange(intrinsics.width), np.arange(intrinsics.height))  # pixel centres (cx convention)
+    rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], -1)
+    rays_table = rays @ (workspace.table_rotation_in_base.T @ extrinsics.rotation).T
+    origin = workspace.base_to_table(extrinsics.position)
+    depth_m = -origin[2] / rays_table[..., 2]
+    hit = origin[:2] + rays_table[..., :2] * depth_m[..., None]
+    towel = np.all(np.abs(hit) < 0.1, axis=-1)
+    depth_m = np.where(towel, (0.010 - origin[2]) / rays_table[..., 2], depth_m)
+    depth = np.round(depth_m * 1000).astype(np.uint16)
+    expected = HeightMapper.from_config(kinect, workspace)(depth).height
+    assert 0.008 < expected.max() < 0.012
+
+    set_goal(graph, numpy_to_image(depth, "16UC1", header(16)))
+
+    np.testing.assert_array_equal(graph.node.goal, expected)
+    assert graph.node.goal_error == ""
+
+
+def test_the_planner_needs_a_model_folder(tmp_path):
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    try:
+        with pytest.raises(ValueError, match="model_dir of fpm_planner must name a model folder"):
+            FpmPlanner(context=context)
+        with pytest.raises(ValueError, match="not found"):
+            FpmPlanner(context=context, parameter_overrides=[Parameter("model_dir", value=str(tmp_path / "none"))])
+    finally:
+        rclpy.try_shutdown(context=context)
