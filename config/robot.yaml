@@ -22,7 +22,7 @@ motion:
   # TCP 0.35 m above the table centre (base_link 0.45, 0, 0.35), pointing down, elbow up.
   home_joints: [-0.245, -1.6744, 1.4939, -1.3903, -1.5708, -0.245]
   approach_height_m: 0.08           # the descent to grasp / place starts this far above the point
-  lift_height_m: 0.10               # lift after the grasp, and transit, at this height above it
+  lift_height_m: 0.10               # the highest lift of the held towel (a fold lifts at most half its length)
   transit_velocity_fraction: 0.8    # joint moves (without the towel) at this fraction of velocity_max
   cartesian_speed_m_s: 0.25         # straight TCP lines: descents, lifts and the carry
   cartesian_acceleration_m_s2: 1.0

@@ -52,6 +52,9 @@ def to_base_link(point, frame: str, workspace: WorkspaceConfig, T_base_camera=No
     raise ValueError(f"frame must be one of {FRAMES}, got {frame!r}")
 
 
+MIN_LIFT_M = 0.01  # the lowest carry: a centimetre clears the towel under the held point
+
+
 @dataclass(frozen=True)
 class TrajectoryStep:
     name: str
@@ -103,7 +106,11 @@ class PickPlacePlanner:
         self.safety.check_joints(current_joints, "current joints")
         grasp = self.safety.check_tcp_position(to_base_link(grasp, frame, self.workspace, T_base_camera), "grasp")
         place = self.safety.check_tcp_position(to_base_link(place, frame, self.workspace, T_base_camera), "place")
-        lift = np.array([0.0, 0.0, motion.lift_height_m])
+        # The held towel is lifted at most lift_height_m, and no higher than half the fold's length
+        # (the simulated primitive's arc, sim_bridge.cloth): lifting a short fold high drags the whole
+        # towel along instead of folding it.
+        fold_length = float(np.linalg.norm(place[:2] - grasp[:2]))
+        lift = np.array([0.0, 0.0, min(motion.lift_height_m, max(MIN_LIFT_M, 0.5 * fold_length))])
         approach = np.array([0.0, 0.0, motion.approach_height_m])
         for position, what in ((grasp + approach, "above grasp"), (grasp + lift, "lift"),
                                (place + lift, "above place"), (place + approach, "up after place")):

@@ -265,7 +265,9 @@ def test_fold_runs_the_iim_loop_and_moves_the_towel_only_by_the_actions(graph):
     assert steps == len(graph.requests) and 0.0 <= iou <= 1.0
     after = graph.fresh_particles()
     moved_m = np.linalg.norm(after - before, axis=1)
-    assert moved_m.max() > 0.01  # the arm moved the towel
+    # the arm moved the towel: the random tiny model's actions are a few millimetres long, and a
+    # short fold lifts the towel only half its length, so the towel moves by millimetres too
+    assert moved_m.max() > 0.001
     lift_m = RobotConfig.load().motion.lift_height_m
     reach_m = sum(np.linalg.norm(np.diff(pose_array_to_points(r)[:, :2], axis=0)) + lift_m for r in graph.requests)
     assert moved_m.mean() <= reach_m + SLACK_M

@@ -6,7 +6,7 @@ import pytest
 from defnet_core.robot.config import RobotConfig
 from defnet_core.robot.errors import GripperError, SafetyError
 from defnet_core.robot.gripper import Gripper, GripState
-from defnet_core.robot.pick_place import (GripperStep, Outcome, PickPlaceExecutor, PickPlacePlanner, TrajectoryStep,
+from defnet_core.robot.pick_place import (MIN_LIFT_M, GripperStep, Outcome, PickPlaceExecutor, PickPlacePlanner, TrajectoryStep,
                                           to_base_link)
 from defnet_core.robot.safety import EmergencyStop
 from defnet_core.robot.trajectory import JointTrajectory
@@ -178,3 +178,12 @@ def test_folds_from_every_roi_corner_plan_within_limits(planner, corner):
     for place in ([0.0, 0.0, 0.005], [-corner[0] * half, -corner[1] * half, 0.005]):
         plan = planner.plan(grasp, place, HOME, frame="table")
         np.testing.assert_allclose(plan.grasp_pose[:3, 3], [0.45 + grasp[0], grasp[1], 0.005], atol=1e-6)
+
+
+def test_a_short_fold_lifts_the_towel_half_its_length(planner):
+    # 6 cm from grasp to place: the carry rises 3 cm, not lift_height_m's 10 cm
+    short = planner.plan([0.45, 0.0, 0.01], [0.45, 0.06, 0.01], HOME)
+    carry = short.steps[2]
+    np.testing.assert_allclose(planner.kinematics.fk(_segment_end(carry, "lift"))[:3, 3], [0.45, 0.0, 0.04], atol=1e-6)
+    tiny = planner.plan([0.45, 0.0, 0.01], [0.45, 0.004, 0.01], HOME)
+    assert planner.kinematics.fk(_segment_end(tiny.steps[2], "lift"))[2, 3] == pytest.approx(0.01 + MIN_LIFT_M)
