@@ -8,9 +8,6 @@ what is checked here is the node's part: matching by stamp in either order, the 
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import pytest
 from geometry_msgs.msg import PoseArray
@@ -24,17 +21,8 @@ from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import numpy_to_image, pose_array_to_points
 from defnet_ros.fam_proposer import FamProposer
 from defnet_ros.graph_messages import ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC
+from defnet_ros.testing import Peer, build_tiny_model, header
 
-
-def _planner_test():
-    """test_fpm_planner's helpers (the test tree has no package to import them from)."""
-    spec = importlib.util.spec_from_file_location("fpm_planner_test", Path(__file__).with_name("test_fpm_planner.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
-helpers = _planner_test()
 BUFFER = 3
 
 
@@ -46,13 +34,13 @@ def towels():
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory, towels):
-    return helpers.build_tiny_model(tmp_path_factory.mktemp("model"), list(towels))
+    return build_tiny_model(tmp_path_factory.mktemp("model"), list(towels))
 
 
 @pytest.fixture
 def graph(model_dir):
     overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("buffer_size", value=BUFFER)]
-    graph = helpers.Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
+    graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
     graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
     graph.subgoals = graph.peer.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
     graph.actions = graph.listen(ACTION_TOPIC, PoseArray, RELIABLE)
@@ -64,7 +52,7 @@ def graph(model_dir):
 
 def send_observation(graph, height, sec: int) -> None:
     """Publish (best effort) until the proposer holds it, or used it."""
-    msg = numpy_to_image(height, "32FC1", helpers.header(sec))
+    msg = numpy_to_image(height, "32FC1", header(sec))
     key = sec * 10**9
 
     def held():
@@ -82,7 +70,7 @@ def action_for(graph, sec: int) -> PoseArray:
 def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, towels):
     flat, folded = towels
     send_observation(graph, flat, 1)
-    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(1)))
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", header(1)))
 
     msg = action_for(graph, 1)
 
@@ -99,7 +87,7 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
 
 def test_a_sub_goal_before_its_observation_waits_for_it(graph, towels):
     flat, folded = towels
-    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(2)))
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", header(2)))
     graph.spin_until(lambda: 2 * 10**9 in graph.node.subgoals, what="the sub-goal to be buffered")
     assert graph.actions == []
 
@@ -113,7 +101,7 @@ def test_only_the_latest_observations_are_kept(graph, towels):
     for sec in range(10, 10 + BUFFER + 2):
         send_observation(graph, flat, sec)
     assert list(graph.node.observations) == [sec * 10**9 for sec in range(12, 12 + BUFFER)]
-    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(10)))  # its observation is gone
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", header(10)))  # its observation is gone
     graph.spin_until(lambda: 10 * 10**9 in graph.node.subgoals, what="the sub-goal to be buffered")
     assert graph.actions == []
 
@@ -121,6 +109,6 @@ def test_only_the_latest_observations_are_kept(graph, towels):
 def test_no_cloth_in_view_is_answered_with_an_empty_action(graph, towels):
     _, folded = towels
     send_observation(graph, np.zeros_like(folded), 3)
-    graph.subgoals.publish(numpy_to_image(folded, "32FC1", helpers.header(3)))
+    graph.subgoals.publish(numpy_to_image(folded, "32FC1", header(3)))
 
     assert action_for(graph, 3).poses == []

@@ -24,7 +24,6 @@ trained model's folding accuracy is the benchmarks' business (BENCHMARKS.md), no
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import re
 import signal
@@ -51,6 +50,7 @@ from defnet_ros.bringup import ProcessGroup, node_commands
 from defnet_ros.conversions import numpy_to_image, pose_array_to_points
 from defnet_ros.graph_messages import (ACTION_TOPIC, FOLD_SERVICE, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC,
                                        PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC)
+from defnet_ros.testing import build_tiny_model
 from defnet_ros.ur5_driver import LATCHED, REQUEST_TOPIC, RESULT_TOPIC
 from sim_bridge.cell import SimCell
 from sim_bridge.cloth import SimConfig
@@ -68,14 +68,6 @@ FOLD_TIMEOUT_S = 120.0     # wall: two pick-and-places on the 9x9 towel and thei
 PLAN_TIMEOUT_S = 5.0       # node clock (sim time, wall speed while idle): the fault tests wait this long
 MOTION_TIMEOUT_S = 15.0    # node clock: one pick-and-place is ~5 s of simulated arm motion
 SLACK_M = 0.02             # layering and settling on top of the actions' own lengths
-
-
-def _planner_test():
-    """test_fpm_planner's helpers (the test tree has no package to import them from)."""
-    spec = importlib.util.spec_from_file_location("fpm_planner_test", Path(__file__).with_name("test_fpm_planner.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def sim_file(folder: Path) -> Path:
@@ -99,7 +91,7 @@ class Graph:
             start = cell.observe()
         finally:
             cell.close()
-        self.model_dir = _planner_test().build_tiny_model(tmp / "model",
+        self.model_dir = build_tiny_model(tmp / "model",
                                                           [start.height, self.goal_state.observation.height])
         self.workspace = WorkspaceConfig.load()
 

@@ -1,11 +1,9 @@
 """The oracle folder on a small towel: it folds the right material point to the right place."""
 
-import dataclasses
 
 import numpy as np
 import pytest
 
-from defnet_core.config import ConfigError
 from defnet_core.cli import main as defnet
 from sim_bridge.cell import SimCell, nominal_config
 from sim_bridge.goals import Fold, Goal
