@@ -15,26 +15,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from defnet_core.bench_policy import synthetic_observations
 from defnet_core.policy import DeFNetPolicy, PolicyConfig
-from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import numpy_to_image, pose_array_to_points
 from defnet_ros.fam_proposer import FamProposer
 from defnet_ros.graph_messages import ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC
-from defnet_ros.testing import Peer, build_tiny_model, header
+from defnet_ros.testing import Peer, header
 
 BUFFER = 3
-
-
-@pytest.fixture(scope="module")
-def towels():
-    flat, folded = synthetic_observations(WorkspaceConfig.load().image_size_px)
-    return flat.height, folded.height
-
-
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory, towels):
-    return build_tiny_model(tmp_path_factory.mktemp("model"), list(towels))
 
 
 @pytest.fixture

@@ -16,25 +16,13 @@ from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
-from defnet_core.bench_policy import synthetic_observations
 from defnet_core.perception import HeightMapper, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import image_to_numpy, numpy_to_image
 from defnet_ros.fpm_planner import FpmPlanner
 from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC,
                                        RELIABLE, SUBGOAL_TOPIC, PlanInfo)
-from defnet_ros.testing import Peer, build_tiny_model, header
-
-
-@pytest.fixture(scope="module")
-def towels():
-    flat, folded = synthetic_observations(WorkspaceConfig.load().image_size_px)
-    return flat.height, folded.height
-
-
-@pytest.fixture(scope="module")
-def model_dir(tmp_path_factory, towels):
-    return build_tiny_model(tmp_path_factory.mktemp("model"), list(towels))
+from defnet_ros.testing import Peer, header
 
 
 @pytest.fixture
