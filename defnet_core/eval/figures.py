@@ -65,8 +65,9 @@ def draw_goal_figure(out_dir, goal, records: list[dict], goal_observation) -> Pa
                 (pu, pv), (qu, qv) = action["pick_uv"], action["place_uv"]
                 axes[r, 0].annotate("", xy=(qu, qv), xytext=(pu, pv),
                                     arrowprops=dict(color="red", arrowstyle="->", lw=1.0))
-    fig.suptitle(f"{goal.name} (tier {goal.tier}): height maps 0-{vmax * 1000:.0f} mm, first finished trial; "
-                 f"arrows: the executed actions", fontsize=9)
+    # two lines: a 3-column figure is too narrow for it on one
+    fig.suptitle(f"{goal.name} (tier {goal.tier}): height maps 0-{vmax * 1000:.0f} mm,\n"
+                 f"first finished trial; arrows: the executed actions", fontsize=9)
     fig.tight_layout()
     path = out_dir / "figures" / f"{goal.name}.png"
     path.parent.mkdir(parents=True, exist_ok=True)
