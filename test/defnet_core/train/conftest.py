@@ -25,16 +25,6 @@ TINY_CONFIG = {
 }
 
 
-@pytest.fixture(autouse=True)
-def one_thread_seeded():
-    """The machine's cores are shared: one thread; a fixed seed for every test."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    torch.manual_seed(0)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="session")
 def tiny_data(tmp_path_factory):
     from defnet_core.data.generate import GenerationConfig, generate
