@@ -78,6 +78,11 @@ lsr:                     # `defnet build-lsr`
   roadmap:
     c_max: 80            # DeFNet's
     tau_bounds: [0.0, 3.0]
-    tau: null            # null: tuned by bounded scalar minimisation
+    tau: null            # null: tuned (tau_search)
+    # "plans": the cut whose roadmap plans the validation episodes' fold counts best (lsr.py). LSR-v2's
+    # "edges" objective took the finest cut within c_max on our data: 1114 nodes, plan length right
+    # for 42 % of the held-out pairs; the "plans" cut of the same latents: 77 % (pilot 2, RESULTS.md)
+    tau_search: plans
+    tau_candidates: 32
     min_edge_weight: 1
     min_cluster_size: 1

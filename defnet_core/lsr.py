@@ -19,6 +19,12 @@ REFERENCE.md, "Latent Space Roadmap" (visual-action-planning/lsr-v2-code, lsrv2.
    bounded Brent search cannot compare infinities, so we return the finite penalty
    1 + (#components - c_max): worse than every feasible value (those are <= 0) and growing with the
    violation, which points the search back to feasible taus.
+   ``tau_search: plans`` replaces this objective by the one the FPM is judged on (issue 3, item 11):
+   of ``tau_candidates`` cuts spread geometrically between the lowest and the highest merge, the
+   one whose roadmap gives the most held-out episodes (start s_0, state s_k after k folds) a plan of
+   exactly k hops; ties go to the larger tau (fewer nodes). -#edges favours the finest cut that
+   keeps c_max components, which on a dataset of distinct episodes leaves one chain of nodes per
+   episode and plans through whichever chain lies nearest.
 
 Planning: the nodes nearest (L1) to the start and goal latents, all shortest paths (fewest hops,
 ``networkx.all_shortest_paths``), one chosen with a seeded generator; the node latents along it are
@@ -43,6 +49,7 @@ from defnet_core.config import from_dict, require
 from defnet_core.models.checkpoint import atomic_write
 
 ROADMAP_FORMAT = 1
+TAU_SEARCHES = ("edges", "plans")
 
 
 @dataclass(frozen=True)
@@ -52,6 +59,8 @@ class LSRConfig:
     tau: float | None = None  # a fixed cut; None tunes it in tau_bounds
     min_edge_weight: int = 1
     min_cluster_size: int = 1
+    tau_search: str = "edges"  # TAU_SEARCHES: LSR-v2's -#edges objective, or held-out plan lengths
+    tau_candidates: int = 32  # cuts tried by tau_search "plans"
 
     def __post_init__(self):
         require(isinstance(self.c_max, int) and self.c_max >= 1, f"c_max must be a positive int, got {self.c_max!r}")
@@ -64,6 +73,9 @@ class LSRConfig:
                 f"min_edge_weight must be an int >= 1, got {self.min_edge_weight!r}")
         require(isinstance(self.min_cluster_size, int) and self.min_cluster_size >= 1,
                 f"min_cluster_size must be an int >= 1, got {self.min_cluster_size!r}")
+        require(self.tau_search in TAU_SEARCHES, f"tau_search must be one of {TAU_SEARCHES}, got {self.tau_search!r}")
+        require(isinstance(self.tau_candidates, int) and self.tau_candidates >= 2,
+                f"tau_candidates must be an int >= 2, got {self.tau_candidates!r}")
 
 
 class RoadmapBuildError(ValueError):
@@ -142,6 +154,16 @@ class Roadmap:
         chosen = paths[int(np.random.default_rng(rng).integers(len(paths)))]
         return Plan(start_node=start, goal_node=goal, paths=paths, chosen=chosen, latents=self.node_latents[chosen])
 
+    def plan_hops(self, z_start, z_goal) -> int | None:
+        """Hops of the shortest plan from ``z_start`` to ``z_goal`` (every shortest path has them), or
+        None when no path joins them."""
+        start = self.nearest_node(self._check_latent(z_start, "z_start"))
+        goal = self.nearest_node(self._check_latent(z_goal, "z_goal"))
+        try:
+            return int(nx.shortest_path_length(self.graph, start, goal))
+        except nx.NetworkXNoPath:
+            return None
+
     def _check_latent(self, z, name: str) -> np.ndarray:
         z = np.asarray(z, dtype=np.float64)
         if z.ndim == 2 and z.shape[0] == 1:
@@ -193,10 +215,20 @@ class Roadmap:
             raise RoadmapFileError(f"{path}: not a readable roadmap ({exc})") from exc
 
 
-def build_roadmap(z0, z1, action_flags, config: LSRConfig | None = None, actions=None) -> Roadmap:
+def plan_length_accuracy(roadmap: Roadmap, sequences) -> float:
+    """Share of the (s_0, s_k) pairs, k = 1 .. n of every latent sequence s_0 .. s_n (one episode's
+    states, (n+1, D)), whose roadmap plan has exactly k hops; a pair with no path counts as wrong."""
+    right = [roadmap.plan_hops(states[0], states[k]) == k for states in sequences for k in range(1, len(states))]
+    if not right:
+        raise ValueError("plan_length_accuracy needs at least one sequence of two or more states")
+    return float(np.mean(right))
+
+
+def build_roadmap(z0, z1, action_flags, config: LSRConfig | None = None, actions=None, held_out=None) -> Roadmap:
     """The roadmap of N transition pairs: ``z0``/``z1`` (N, D) latents before/after, ``action_flags``
     (N,) 1 for action pairs and 0 for no-action pairs, ``actions`` (N, A) optional (e.g. pick and place
-    pixels) averaged per edge direction."""
+    pixels) averaged per edge direction. ``held_out``: the latent sequences of episodes left out of the
+    pairs, which ``tau_search: plans`` scores its cuts on (plan_length_accuracy)."""
     config = config or LSRConfig()
     z0, z1 = np.asarray(z0, dtype=np.float64), np.asarray(z1, dtype=np.float64)
     flags = np.asarray(action_flags)
@@ -226,16 +258,33 @@ def build_roadmap(z0, z1, action_flags, config: LSRConfig | None = None, actions
     def build_at(tau: float) -> Roadmap:
         return _cluster_roadmap(latents, fcluster(dendrogram, t=tau, criterion="distance"), flags, actions, tau, config)
 
+    low, high = config.tau_bounds
+    # above the highest merge every latent is one cluster: searching there only wastes the search
+    high = min(high, float(dendrogram[:, 2].max()))
     tau = config.tau
-    if tau is None:
+    if tau is None and config.tau_search == "plans":
+        if not held_out or not any(len(states) >= 2 for states in held_out):
+            raise RoadmapBuildError("tau_search 'plans' needs held-out episodes of two or more states to score the cuts on")
+        merges = dendrogram[:, 2]
+        lowest = max(low, float(merges[merges > 0].min()) if (merges > 0).any() else high)
+        best = None
+        for candidate in np.geomspace(lowest, max(high, lowest * (1 + 1e-9)), config.tau_candidates):
+            roadmap = build_at(float(candidate))
+            if roadmap.graph.number_of_edges() == 0 or roadmap.num_components > config.c_max:
+                continue
+            score = plan_length_accuracy(roadmap, held_out)
+            if best is None or score >= best[0]:  # >=: a tie goes to the larger tau
+                best = (score, float(candidate))
+        if best is None:
+            raise RoadmapBuildError(f"cannot build a roadmap: none of the {config.tau_candidates} cuts in "
+                                    f"[{lowest:.4g}, {high:.4g}] keeps an edge within c_max={config.c_max} components")
+        tau = best[1]
+    elif tau is None:
         def objective(t: float) -> float:
             roadmap = build_at(t)
             excess = roadmap.num_components - config.c_max
             return -float(roadmap.graph.number_of_edges()) if excess <= 0 else 1.0 + excess
 
-        # above the highest merge every latent is one cluster: searching there only wastes the search
-        low, high = config.tau_bounds
-        high = min(high, float(dendrogram[:, 2].max()))
         tau = float(minimize_scalar(objective, bounds=(low, max(high, low + 1e-9)), method="bounded").x)
     roadmap = build_at(tau)
     if roadmap.graph.number_of_edges() == 0:

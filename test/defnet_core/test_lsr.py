@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from defnet_core.config import ConfigError
-from defnet_core.lsr import LSRConfig, NoPathError, Roadmap, RoadmapBuildError, RoadmapFileError, build_roadmap
+from defnet_core.lsr import (LSRConfig, NoPathError, Roadmap, RoadmapBuildError, RoadmapFileError, build_roadmap,
+                             plan_length_accuracy)
 
 DIM = 16
 A, B, C, D, E = range(5)
@@ -164,3 +165,50 @@ def test_tuning_finds_the_clusters_of_latents_much_smaller_than_the_bounds():
     roadmap = build_roadmap(z0 * scale, z1 * scale, flags, LSRConfig(c_max=1), actions=actions)
     assert roadmap.tau < 0.1 and roadmap.num_components == 1
     assert roadmap.graph.number_of_edges() >= len(EDGES)
+
+
+def _two_families(seed=0):
+    """A chain of 3 states A -> B -> C seen by two families of episodes whose latents sit 0.6 apart
+    (L1) inside each state's blob (centres 3 apart in every dimension): family 0 goes A0 -> B0 -> C0,
+    family 1 A1 -> B1 -> C1, and nothing links the families."""
+    rng = np.random.default_rng(seed)
+    centres = np.arange(3)[:, None] * 3.0 * np.ones((3, DIM))
+    offset = np.zeros(DIM)
+    offset[0] = 0.3
+    z0, z1 = [], []
+    for family, sign in ((0, -1), (1, 1)):
+        for s, t in ((0, 1), (1, 2)):
+            for _ in range(PAIRS_PER_DIRECTION):
+                z0.append(centres[s] + sign * offset + rng.normal(0, 0.01, DIM))
+                z1.append(centres[t] + sign * offset + rng.normal(0, 0.01, DIM))
+    return centres, offset, np.array(z0), np.array(z1), np.ones(len(z0), dtype=np.int64)
+
+
+def test_plan_length_accuracy_counts_the_right_hop_counts_by_hand():
+    centres, z0, z1, flags, _ = _blobs()
+    roadmap = build_roadmap(z0, z1, flags, LSRConfig(c_max=1))
+    # A->B (1 hop, right), A->C (2, right), A->D (3 hops, but listed as the 2nd state: wrong)
+    sequences = [np.stack([centres[A], centres[B], centres[C]]), np.stack([centres[A], centres[D]])]
+    assert plan_length_accuracy(roadmap, sequences) == pytest.approx(2 / 3)
+    assert roadmap.plan_hops(centres[A], centres[D]) == 3
+    with pytest.raises(ValueError, match="at least one sequence"):
+        plan_length_accuracy(roadmap, [centres[:1]])
+
+
+def test_tau_search_plans_merges_the_families_a_finer_cut_keeps_apart():
+    centres, offset, z0, z1, flags = _two_families()
+    # the finer cut, which -#edges prefers (4 edges against 2) when 2 components are allowed: two chains
+    fine = build_roadmap(z0, z1, flags, LSRConfig(c_max=2, tau=0.3))
+    assert fine.graph.number_of_nodes() == 6 and fine.graph.number_of_edges() == 4 and fine.num_components == 2
+    # a held-out episode that starts in family 0 and ends in family 1 has no plan on it ...
+    held_out = [np.stack([centres[0] - offset, centres[1] + offset, centres[2] + offset])]
+    assert plan_length_accuracy(fine, held_out) == 0.0  # A0 -> B1 and A0 -> C1: no path
+    # ... and the cut chosen on its plan lengths merges each state's two families: 3 nodes, 2 hops A->C
+    by_plans = build_roadmap(z0, z1, flags, LSRConfig(c_max=2, tau_search="plans"), held_out=held_out)
+    assert by_plans.graph.number_of_nodes() == 3 and by_plans.num_components == 1
+    assert plan_length_accuracy(by_plans, held_out) == 1.0
+    assert 0.6 <= by_plans.tau <= 3.0  # above the families' merge, at most tau_bounds' high
+    with pytest.raises(RoadmapBuildError, match="held-out episodes"):
+        build_roadmap(z0, z1, flags, LSRConfig(tau_search="plans"))
+    with pytest.raises(ConfigError, match="tau_search"):
+        LSRConfig(tau_search="edge")

@@ -54,6 +54,8 @@ def test_train_all_writes_a_complete_model_folder(trained_folder, tiny_data):
         assert model_card[part]["data"]["train_samples"] + model_card[part]["data"]["val_samples"] == 15
     assert model_card["vae"]["config"]["model"]["widths"] == [4, 8, 8, 8]
     assert model_card["lsr"]["file"] == "lsr.npz" and model_card["lsr"]["edges"] >= 1
+    assert model_card["lsr"]["config"]["roadmap"]["tau_search"] == "plans"  # config/train.yaml's
+    assert 0.0 <= model_card["lsr"]["val_plan_length_right"] <= 1.0
 
 
 def test_the_model_folder_loads_back_and_the_roadmap_plans(trained_folder, tiny_data):
