@@ -1,6 +1,8 @@
 """The whole graph, every node in its own process, folding a 9x9 towel end to end; and node faults:
 a planner or proposer killed (the fold times out naming it, nothing moves), the driver killed
-mid-motion (the fold times out on its result), and /fold working again once the node is restarted.
+mid-motion (the fold times out on its result), and /fold working again once the node is restarted;
+an action outside the workspace (refused by the driver, reported by /fold, the arm never moves);
+/fold_cancel during a motion (the driver stops the arm, /fold answers ``cancelled``).
 (Camera frames that stop are test_iim_coordinator's: a kinect_ingest restarted after a SIGKILL here
 sometimes got no depth frame from sim_cloth for 90 s under load, an open DDS issue.)
 
@@ -38,7 +40,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image, PointCloud2
+from sensor_msgs.msg import Image, JointState, PointCloud2
 from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
@@ -47,9 +49,10 @@ from defnet_core.metrics import mean_particle_distance_mm
 from defnet_core.robot import RobotConfig
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.bringup import ProcessGroup, node_commands
-from defnet_ros.conversions import numpy_to_image, pose_array_to_points
-from defnet_ros.graph_messages import (ACTION_TOPIC, FOLD_SERVICE, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC,
-                                       PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC)
+from defnet_ros.conversions import numpy_to_image, points_to_pose_array, pose_array_to_points
+from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, FOLD_CANCEL_SERVICE, FOLD_SERVICE, GOAL_QOS,
+                                       GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
+                                       SUBGOAL_TOPIC)
 from defnet_ros.testing import build_tiny_model
 from defnet_ros.ur5_driver import LATCHED, REQUEST_TOPIC, RESULT_TOPIC
 from sim_bridge.cell import SimCell
@@ -127,6 +130,12 @@ class Graph:
         self.diagnostics: list[DiagnosticArray] = []
         self.plan_infos: list[DiagnosticArray] = []
         self.actions: list[PoseArray] = []
+        self.subgoals: list[Image] = []
+        self.joint_states: list[JointState] = []
+        self.node.create_subscription(Image, SUBGOAL_TOPIC, self.subgoals.append, RELIABLE)
+        self.node.create_subscription(JointState, "/joint_states", self.joint_states.append, RELIABLE)
+        self.action_pub = self.node.create_publisher(PoseArray, ACTION_TOPIC, RELIABLE)
+        self.cancel_client = self.node.create_client(Trigger, FOLD_CANCEL_SERVICE)
         self.node.create_subscription(DiagnosticArray, PLAN_INFO_TOPIC, self.plan_infos.append, RELIABLE)
         self.node.create_subscription(PoseArray, ACTION_TOPIC, self.actions.append, RELIABLE)
         self.node.create_subscription(PointCloud2, PARTICLES_TOPIC, self.particles.append, LATCHED)
@@ -138,10 +147,12 @@ class Graph:
         self.fold_client = self.node.create_client(Trigger, FOLD_SERVICE)
         self.reset_client = self.node.create_client(Trigger, "/sim_cloth/reset")
 
-    def spin_until(self, condition, timeout_s: float, what: str) -> None:
+    def spin_until(self, condition, timeout_s: float, what: str, killed: str | None = None) -> None:
+        """Spin until ``condition()``; fails on a timeout or on a node that exited (but ``killed``)."""
         deadline = time.monotonic() + timeout_s
         while not condition():
-            dead = self.group.dead()
+            dead = next(((n, p.returncode) for n, p in self.group.processes.items()
+                         if n != killed and p.poll() is not None), None)
             if dead is not None:
                 raise AssertionError(f"{dead[0]} exited with {dead[1]} while waiting for {what}:\n{self.tail()}")
             if time.monotonic() > deadline:
@@ -171,9 +182,9 @@ class Graph:
         self.particles.clear()
         self.spin_until(settled, 60.0, "the towel to settle")
 
-    def fresh_particles(self) -> np.ndarray:
+    def fresh_particles(self, killed: str | None = None) -> np.ndarray:
         self.particles.clear()
-        self.spin_until(lambda: self.particles, 10.0, "a ground-truth particle message")
+        self.spin_until(lambda: self.particles, 10.0, "a ground-truth particle message", killed)
         return cloud_to_particles(self.particles[-1])
 
     def fold(self, timeout_s: float = FOLD_TIMEOUT_S) -> Trigger.Response:
@@ -308,3 +319,64 @@ def test_a_driver_killed_mid_motion_fails_the_fold_and_fold_works_once_it_is_bac
     graph.restart("ur5_driver")
     answer = graph.fold()
     assert answer.success, answer.message
+
+
+def test_an_action_outside_the_workspace_is_refused_by_the_driver_reported_and_nothing_moves(graph):
+    graph.reset_towel()
+    before = graph.fresh_particles()
+    graph.kill("fam_proposer")  # this test proposes instead: a grasp on the towel, a place 1.2 m out
+    graph.requests.clear()
+    graph.subgoals.clear()
+    graph.joint_states.clear()
+    future = graph.fold_client.call_async(Trigger.Request())
+    answered = 0
+    while not future.done():  # answer every sub-goal (the coordinator takes the first fresh one)
+        graph.spin_until(lambda: len(graph.subgoals) > answered or future.done(), FOLD_TIMEOUT_S,
+                         "a sub-goal to answer", killed="fam_proposer")
+        for subgoal in graph.subgoals[answered:]:
+            graph.action_pub.publish(points_to_pose_array(np.array([before[0], [1.2, 0.0, 0.05]]),
+                                                          type(subgoal.header)(stamp=subgoal.header.stamp,
+                                                                               frame_id=BASE_FRAME)))
+        answered = len(graph.subgoals)
+    answer = future.result()
+
+    assert not answer.success
+    assert answer.message.startswith("0 step(s)") and "stopped: driver_refused (ur5_driver:" in answer.message
+    assert "workspace" in answer.message, answer.message
+    assert len(graph.requests) == 1  # the coordinator passed it on; the driver refused it
+    home = np.array(RobotConfig.load().motion.home_joints)
+    assert graph.joint_states and max(np.abs(np.array(j.position) - home).max() for j in graph.joint_states) < 1e-9
+    np.testing.assert_array_equal(graph.fresh_particles("fam_proposer"), before)
+
+    graph.restart("fam_proposer")
+
+
+def test_fold_cancel_during_a_motion_stops_the_arm_and_the_fold_answers_cancelled(graph):
+    graph.reset_towel()
+    graph.requests.clear()
+    future = graph.fold_client.call_async(Trigger.Request())
+    graph.spin_until(lambda: graph.requests, FOLD_TIMEOUT_S, "the first pick-and-place request")
+    home = np.array(RobotConfig.load().motion.home_joints)
+    graph.joint_states.clear()
+    moving = lambda: graph.joint_states and np.abs(np.array(graph.joint_states[-1].position) - home).max() > 0.02  # noqa: E731
+    graph.spin_until(moving, MOTION_TIMEOUT_S, "the arm to move")
+    cancel = graph.cancel_client.call_async(Trigger.Request())
+    graph.spin_until(cancel.done, 10.0, "/fold_cancel")
+    assert cancel.result().success and cancel.result().message == "cancelling: the arm is being stopped"
+
+    graph.spin_until(future.done, FOLD_TIMEOUT_S, "the answer of the cancelled /fold")
+    answer = future.result()
+
+    assert not answer.success
+    assert answer.message.startswith("0 step(s)")
+    assert f"stopped: cancelled (cancelled on {FOLD_CANCEL_SERVICE} during action 1:" in answer.message
+    assert "emergency stop" in answer.message
+    later = time.monotonic() + 0.5  # joint states already on their way when the arm stopped are taken first
+    graph.spin_until(lambda: time.monotonic() > later, 5.0, "half a second")
+    graph.joint_states.clear()
+    graph.spin_until(lambda: len(graph.joint_states) >= 10, 10.0, "joint states after the stop")
+    held = np.array([j.position for j in graph.joint_states])
+    assert np.abs(held - held[0]).max() < 1e-9 and np.abs(held[0] - home).max() > 0.02  # held where it stopped
+    again = graph.cancel_client.call_async(Trigger.Request())
+    graph.spin_until(again.done, 10.0, "/fold_cancel when idle")
+    assert (again.result().success, again.result().message) == (False, "no fold is running")
