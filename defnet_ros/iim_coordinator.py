@@ -20,7 +20,12 @@ Interfaces (QoS in brackets):
 - out: ``/ur5_driver/pick_place`` geometry_msgs/PoseArray [reliable, 10] (stamp = the observation's),
   ``/defnet/status`` std_msgs/String [reliable, transient local, 1]: one human-readable line on every
   change and every ``status_period_s`` of wall time; ``/defnet/debug_image`` bgr8 [sensor data]:
-  current (with the action's arrow) | sub-goal | goal, at every step and at the end.
+  current (with the action's arrow) | sub-goal | goal, at every step and at the end;
+  ``/defnet/step_timing`` diagnostic_msgs/DiagnosticArray [reliable, 10] after every executed step,
+  wall seconds measured here (StepTiming): ``observation_s`` from the arm home to the fresh frame's
+  arrival (settling and the camera), ``planning_s`` from that frame's arrival to its action's (the
+  planner, the proposer and their messages), ``motion_s`` from the request to the driver's result
+  (the arm, and in simulation the cloth), ``step_s`` their sum with the coordinator's own time.
 
 Threads: a MultiThreadedExecutor; ``/fold`` runs in a reentrant callback group (so a second call is
 answered while the first runs), the inputs, ``/fold_cancel``, the driver's stop client and the status
@@ -38,7 +43,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import rclpy
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import PoseArray
 from rclpy.callback_groups import MutuallyExclusiveCallbackGroup, ReentrantCallbackGroup
 from rclpy.clock import Clock, ClockType
@@ -57,7 +62,7 @@ from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_i
                                     pose_array_to_points)
 from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE,
                                        GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
-                                       SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
+                                       STEP_TIMING_TOPIC, SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
                                        stamp_ns)
 from defnet_ros.params import declare
 from defnet_ros.ur5_driver import REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
@@ -90,6 +95,31 @@ class FoldReport:
     def message(self) -> str:
         iou = f"{self.iou:.3f}" if self.iou is not None else "n/a (no observation)"
         return f"{self.steps} step(s), final IoU {iou} to the goal, stopped: {self.reason} ({self.detail})"
+
+
+@dataclass
+class StepTiming:
+    """Wall seconds of one executed IIM step, measured at the coordinator (see the module docstring)."""
+
+    step: int
+    observation_s: float
+    planning_s: float
+    motion_s: float
+    step_s: float
+
+    def to_msg(self, header: Header) -> DiagnosticArray:
+        values = [KeyValue(key=k, value=f"{getattr(self, k):.6f}") for k in ("observation_s", "planning_s",
+                                                                             "motion_s", "step_s")]
+        status = DiagnosticStatus(name="iim_coordinator", message=f"step {self.step}", hardware_id=str(self.step),
+                                  values=values)
+        return DiagnosticArray(header=header, status=[status])
+
+    @classmethod
+    def from_msg(cls, msg: DiagnosticArray) -> "StepTiming":
+        status = msg.status[0]
+        values = {kv.key: float(kv.value) for kv in status.values}
+        return cls(int(status.hardware_id), values["observation_s"], values["planning_s"], values["motion_s"],
+                   values["step_s"])
 
 
 @dataclass
@@ -131,6 +161,9 @@ class IimCoordinator(Node):
         self.subgoals: OrderedDict[int, np.ndarray] = OrderedDict()
         self.actions: OrderedDict[int, np.ndarray] = OrderedDict()
         self.results: OrderedDict[int, tuple[bool, str, str]] = OrderedDict()
+        # wall arrival times (time.monotonic) of the observations and actions, by stamp: StepTiming
+        self.observation_arrivals: OrderedDict[int, float] = OrderedDict()
+        self.action_arrivals: OrderedDict[int, float] = OrderedDict()
         self.goal: Goal | None = None
         self.goal_error = f"no goal received on {GOAL_TOPIC}"
 
@@ -151,6 +184,7 @@ class IimCoordinator(Node):
         self.request_pub = self.create_publisher(PoseArray, REQUEST_TOPIC, RELIABLE)
         self.status_pub = self.create_publisher(String, STATUS_TOPIC, GOAL_QOS)
         self.debug_pub = self.create_publisher(Image, DEBUG_IMAGE_TOPIC, qos_profile_sensor_data)
+        self.timing_pub = self.create_publisher(DiagnosticArray, STEP_TIMING_TOPIC, RELIABLE)
         self.stop_client = self.create_client(Trigger, STOP_SERVICE, callback_group=MutuallyExclusiveCallbackGroup())
         self.create_service(Trigger, FOLD_SERVICE, self.on_fold, callback_group=ReentrantCallbackGroup())
         self.create_service(Trigger, FOLD_CANCEL_SERVICE, self.on_cancel,
@@ -161,9 +195,11 @@ class IimCoordinator(Node):
         self.get_logger().info(f"ready: {FOLD_SERVICE} and {FOLD_CANCEL_SERVICE}")
 
     # --- inputs ------------------------------------------------------------------------------------
-    def _put(self, buffer: OrderedDict, stamp, value) -> None:
+    def _put(self, buffer: OrderedDict, stamp, value, arrivals: OrderedDict | None = None) -> None:
         with self._inputs:
             bounded_put(buffer, stamp_ns(stamp), value, BUFFER_SIZE)
+            if arrivals is not None:
+                bounded_put(arrivals, stamp_ns(stamp), time.monotonic(), BUFFER_SIZE)
             self._inputs.notify_all()
 
     def on_goal(self, msg: Image) -> None:
@@ -181,7 +217,7 @@ class IimCoordinator(Node):
 
     def on_observation(self, msg: Image) -> None:
         try:
-            self._put(self.observations, msg.header.stamp, image_to_numpy(msg, ("32FC1",)))
+            self._put(self.observations, msg.header.stamp, image_to_numpy(msg, ("32FC1",)), self.observation_arrivals)
         except ImageFormatError as exc:
             self.get_logger().warning(f"observation dropped: {exc}", throttle_duration_sec=5.0)
 
@@ -198,7 +234,7 @@ class IimCoordinator(Node):
             self.get_logger().warning(f"sub-goal dropped: {exc}", throttle_duration_sec=5.0)
 
     def on_action(self, msg: PoseArray) -> None:
-        self._put(self.actions, msg.header.stamp, pose_array_to_points(msg))
+        self._put(self.actions, msg.header.stamp, pose_array_to_points(msg), self.action_arrivals)
 
     def on_result(self, msg: DiagnosticArray) -> None:
         try:
@@ -261,7 +297,7 @@ class IimCoordinator(Node):
     # --- the IIM loop --------------------------------------------------------------------------------
     def fold(self, goal: Goal) -> FoldReport:
         steps, current = 0, None
-        ready_ns = self.now_ns()
+        ready_ns, ready_wall = self.now_ns(), time.monotonic()
         try:
             while True:
                 self.set_status(f"folding: step {steps + 1}/{self.max_steps}: waiting for a plan")
@@ -282,9 +318,12 @@ class IimCoordinator(Node):
                     raise FoldAborted("action_too_short", f"{length_px:.1f} px < {self.min_action_px} px")
                 if self._cancel.is_set():
                     raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} before action {steps + 1}")
+                motion_start = time.monotonic()
                 self.execute(stamp, points, steps)
                 steps += 1
-                ready_ns = self.now_ns()
+                ready_ns, now = self.now_ns(), time.monotonic()
+                self.publish_timing(steps, stamp, ready_wall, motion_start, now)
+                ready_wall = now
                 if steps >= self.max_steps:
                     current = self.fresh_observation(ready_ns)
                     raise FoldAborted("max_steps", f"{steps} action(s) executed")
@@ -385,6 +424,16 @@ class IimCoordinator(Node):
         return self.get_clock().now().nanoseconds
 
     # --- status and pictures -------------------------------------------------------------------------
+    def publish_timing(self, step: int, stamp: int, ready_wall: float, motion_start: float, done: float) -> None:
+        with self._inputs:
+            seen = self.observation_arrivals.get(stamp, ready_wall)
+            proposed = self.action_arrivals.get(stamp, seen)
+        timing = StepTiming(step, max(0.0, seen - ready_wall), max(0.0, proposed - seen), done - motion_start,
+                            done - ready_wall)
+        self.timing_pub.publish(timing.to_msg(Header(stamp=self.get_clock().now().to_msg())))
+        self.get_logger().info(f"step {step}: {timing.step_s:.2f} s wall: fresh frame {timing.observation_s:.2f} s, "
+                               f"plan + action {timing.planning_s:.3f} s, arm {timing.motion_s:.2f} s")
+
     def set_status(self, text: str) -> None:
         with self._state:
             self._status = text

@@ -32,8 +32,8 @@ from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import numpy_to_image, points_to_pose_array
 from defnet_ros.graph_messages import (ACTION_TOPIC, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE, GOAL_QOS,
                                        GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
-                                       SUBGOAL_TOPIC, PlanInfo, stamp_ns)
-from defnet_ros.iim_coordinator import IimCoordinator
+                                       STEP_TIMING_TOPIC, SUBGOAL_TOPIC, PlanInfo, stamp_ns)
+from defnet_ros.iim_coordinator import IimCoordinator, StepTiming
 from defnet_ros.ur5_driver import REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, result_message
 
 FLAT, FOLDED = (o.height for o in synthetic_observations(WorkspaceConfig.load().image_size_px))
@@ -72,6 +72,9 @@ class ScriptedCell:
         node.create_service(Trigger, STOP_SERVICE, self.on_stop)
         self.statuses: list[str] = []
         self.debug_images: list[Image] = []
+        self.timings: list[StepTiming] = []
+        node.create_subscription(DiagnosticArray, STEP_TIMING_TOPIC, lambda m: self.timings.append(StepTiming.from_msg(m)),
+                                 RELIABLE)
         node.create_subscription(String, STATUS_TOPIC, lambda m: self.statuses.append(m.data), GOAL_QOS)
         node.create_subscription(Image, DEBUG_IMAGE_TOPIC, self.debug_images.append, qos_profile_sensor_data)
         node.create_timer(0.05, self.publish_observation)
@@ -231,6 +234,14 @@ def test_the_fold_runs_until_the_plan_is_empty(make_rig):
              "the debug image and the final status")
     assert rig.cell.debug_images[0].encoding == "bgr8" and rig.cell.debug_images[0].width == 600
     assert any(s.startswith("folding: step 2/8") for s in rig.cell.statuses)
+    # one timing per executed step; the parts are non-negative and add up to at most the step
+    rig.wait(lambda: len(rig.cell.timings) == 2, "the step timings")
+    assert [t.step for t in rig.cell.timings] == [1, 2]
+    for t in rig.cell.timings:
+        assert min(t.observation_s, t.planning_s, t.motion_s) >= 0.0
+        assert t.observation_s + t.planning_s + t.motion_s <= t.step_s + 1e-6
+        # the scripted planner and proposer answer a frame at once, and frames come every 50 ms
+        assert t.planning_s < t.step_s and t.observation_s <= t.step_s
 
 
 def test_the_fold_stops_after_max_steps_and_on_the_goal_state_iou_is_one(make_rig):
