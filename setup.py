@@ -54,6 +54,8 @@ setup(
         (f"share/{PACKAGE}", ["package.xml"]),
         (f"share/{PACKAGE}/config", tree("config")),
         (f"share/{PACKAGE}/launch", tree("launch")),
+        (f"share/{PACKAGE}/models/default", tree("models/default")),
+        (f"share/{PACKAGE}/models/default/curves", tree("models/default/curves")),
         (f"lib/{PACKAGE}", node_launchers()),
     ],
     install_requires=requirements(),

@@ -47,6 +47,12 @@ def _bench(args) -> int:
         from defnet_core.bench_policy import bench_policy
 
         figures = bench_policy(nodes=args.nodes, repeats=args.repeats, seed=args.seed)
+    elif args.what == "graph":
+        from defnet_core.config import default_model_dir
+        from defnet_ros.bench_graph import bench_graph
+
+        figures = bench_graph(args.model or default_model_dir(), seed=args.seed, grid=args.grid,
+                              say=(lambda *_: None) if args.json else print)
     else:  # argparse restricts the choices
         raise AssertionError(args.what)
     if args.json:
@@ -98,8 +104,9 @@ def _generate(args) -> int:
 
 
 def _demo(args) -> int:
-    # Until the ROS graph exists the main job is the simulated oracle fold of one named goal.
-    return _sim_fold(args)
+    from defnet_ros.demo import main as demo_main  # the one verb that needs ROS: the graph is the product
+
+    return demo_main(args)
 
 
 # --- training (defnet_core/train) -------------------------------------------------------------------
@@ -205,6 +212,10 @@ def build_parser() -> argparse.ArgumentParser:
         verb.add_argument("--seed", type=int, default=1, help="seed of the trial's randomised start and physics")
         verb.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
         verb.add_argument("--out", default=default_out, help=f"folder for the pictures (default: {default_out})")
+        if name == "demo":
+            verb.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")
+            verb.add_argument("--max-steps", type=int, default=None,
+                              help="IIM: most pick-and-places (default: config/nodes.yaml's)")
         verb.set_defaults(run=_sim_fold if name == "sim-fold" else _demo)
 
     generate = verbs.add_parser("generate", help="generate training episodes in the simulator (HDF5 shards)")
@@ -219,7 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
     generate.set_defaults(run=_generate)
 
     bench = verbs.add_parser("bench", help="print benchmark figures")
-    bench.add_argument("what", choices=["sim", "robot", "policy"])
+    bench.add_argument("what", choices=["sim", "robot", "policy", "graph"])
     bench.add_argument("--json", action="store_true", help="one JSON object on stdout")
     bench.add_argument("--grid", type=int, default=25)
     bench.add_argument("--actions", type=int, default=8, help="sim: pick-and-places to time")
@@ -227,6 +238,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--nodes", type=int, default=1000, help="policy: roadmap nodes")
     bench.add_argument("--repeats", type=int, default=50, help="policy: timed steps")
     bench.add_argument("--seed", type=int, default=0)
+    bench.add_argument("--model", default=None, help="graph: model folder (default: the shipped models/default)")
     bench.set_defaults(run=_bench)
 
     evaluate = verbs.add_parser("eval", help="DeFNet, its ablations and the baselines on the goals: the paper's tables")

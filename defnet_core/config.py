@@ -35,6 +35,21 @@ def config_dir() -> Path:
     return Path(sys.prefix) / "share" / "defnet_ros" / "config"
 
 
+def default_model_dir() -> Path:
+    """The shipped default model (models/default, README "Default model").
+
+    ``DEFNET_MODEL_DIR`` wins; then the source tree's ``models/default``; then the installed copy
+    under ``<prefix>/share/defnet_ros/models/default``.
+    """
+    env = os.environ.get("DEFNET_MODEL_DIR")
+    if env:
+        return Path(env)
+    source = Path(__file__).resolve().parent.parent / "models" / "default"
+    if source.is_dir():
+        return source
+    return Path(sys.prefix) / "share" / "defnet_ros" / "models" / "default"
+
+
 def resolve_config_path(name_or_path: str | os.PathLike) -> Path:
     """A path as given if it exists, else the file of that name in :func:`config_dir`."""
     path = Path(name_or_path)

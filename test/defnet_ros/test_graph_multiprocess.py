@@ -34,34 +34,22 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import rclpy
 import yaml
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseArray
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.qos import qos_profile_sensor_data
-from sensor_msgs.msg import Image, JointState, PointCloud2
-from std_msgs.msg import String
 from std_srvs.srv import Trigger
 
-from defnet_core.config import load_yaml, resolve_config_path
+from defnet_core.config import load_yaml
 from defnet_core.metrics import mean_particle_distance_mm
 from defnet_core.robot import RobotConfig
 from defnet_core.workspace import WorkspaceConfig
-from defnet_ros.bringup import ProcessGroup, node_commands
-from defnet_ros.conversions import numpy_to_image, points_to_pose_array, pose_array_to_points
-from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, FOLD_CANCEL_SERVICE, FOLD_SERVICE, GOAL_QOS,
-                                       GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
-                                       SUBGOAL_TOPIC)
+from defnet_ros.conversions import points_to_pose_array, pose_array_to_points
+from defnet_ros.graph_messages import BASE_FRAME, FOLD_CANCEL_SERVICE
+from defnet_ros.sim_graph import SimGraph
 from defnet_ros.testing import build_tiny_model
-from defnet_ros.ur5_driver import LATCHED, REQUEST_TOPIC, RESULT_TOPIC
 from sim_bridge.cell import SimCell
 from sim_bridge.cloth import SimConfig
 from sim_bridge.goals import GoalLibrary
 from sim_bridge.oracle import make_goal_state
-from sim_bridge.ros_node import PARTICLES_TOPIC, cloud_to_particles
 
-REPO = Path(__file__).resolve().parents[2]
 GRID = 9
 SEED = 3
 GOAL = "corner_in"
@@ -83,7 +71,7 @@ def sim_file(folder: Path) -> Path:
     return path
 
 
-class Graph:
+class Graph(SimGraph):
     def __init__(self, tmp: Path):
         self.tmp = tmp
         sim_path = sim_file(tmp)
@@ -94,103 +82,15 @@ class Graph:
             start = cell.observe()
         finally:
             cell.close()
-        self.model_dir = build_tiny_model(tmp / "model",
-                                                          [start.height, self.goal_state.observation.height])
+        self.model_dir = build_tiny_model(tmp / "model", [start.height, self.goal_state.observation.height])
         self.workspace = WorkspaceConfig.load()
-
-        self.domain_id = 100 + os.getpid() % 90
-        # UDP only: with Fast DDS's shared-memory transport, a SIGKILLed subscriber of the 424 KB depth
-        # images was seen to stop sim_cloth's depth stream for every later subscriber (the restarted
-        # kinect_ingest got nothing for 90 s); over UDP a killed node costs nothing but itself.
-        env = {**os.environ, "ROS_DOMAIN_ID": str(self.domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-               "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4",
-               "PYTHONUNBUFFERED": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-               "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
-        commands = node_commands(resolve_config_path("nodes.yaml"), self.model_dir, GRID, params=[
+        super().__init__(self.model_dir, tmp / "graph.log", GRID, params=[
             f"sim_cloth:sim_file:={sim_path}", f"sim_cloth:seed:={SEED}", "sim_cloth:camera_rate_hz:=2.0",
             "sim_cloth:publish_color:=false", "ur5_driver:diagnostics_period_s:=0.2",
             f"iim_coordinator:max_steps:={MAX_STEPS}", "iim_coordinator:min_action_px:=0.0",
             f"iim_coordinator:plan_timeout_s:={PLAN_TIMEOUT_S}",
             f"iim_coordinator:motion_timeout_s:={MOTION_TIMEOUT_S}",
             "iim_coordinator:status_period_s:=0.2"])
-        self.log = open(tmp / "graph.log", "w")
-        self.group = ProcessGroup(commands, env=env, out=self.log, stop_timeout_s=10.0)
-        self.group.start()
-
-        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"  # read when the context starts
-        self.context = rclpy.Context()
-        rclpy.init(context=self.context, domain_id=self.domain_id)
-        self.node = rclpy.create_node("test_graph", context=self.context)
-        self.executor = SingleThreadedExecutor(context=self.context)
-        self.executor.add_node(self.node)
-        self.particles: list[PointCloud2] = []
-        self.requests: list[PoseArray] = []
-        self.statuses: list[str] = []
-        self.observations: list[Image] = []
-        self.diagnostics: list[DiagnosticArray] = []
-        self.plan_infos: list[DiagnosticArray] = []
-        self.actions: list[PoseArray] = []
-        self.subgoals: list[Image] = []
-        self.joint_states: list[JointState] = []
-        self.node.create_subscription(Image, SUBGOAL_TOPIC, self.subgoals.append, RELIABLE)
-        self.node.create_subscription(JointState, "/joint_states", self.joint_states.append, RELIABLE)
-        self.action_pub = self.node.create_publisher(PoseArray, ACTION_TOPIC, RELIABLE)
-        self.cancel_client = self.node.create_client(Trigger, FOLD_CANCEL_SERVICE)
-        self.node.create_subscription(DiagnosticArray, PLAN_INFO_TOPIC, self.plan_infos.append, RELIABLE)
-        self.node.create_subscription(PoseArray, ACTION_TOPIC, self.actions.append, RELIABLE)
-        self.node.create_subscription(PointCloud2, PARTICLES_TOPIC, self.particles.append, LATCHED)
-        self.node.create_subscription(PoseArray, REQUEST_TOPIC, self.requests.append, RELIABLE)
-        self.node.create_subscription(String, STATUS_TOPIC, lambda m: self.statuses.append(m.data), GOAL_QOS)
-        self.node.create_subscription(Image, OBSERVATION_TOPIC, self.observations.append, qos_profile_sensor_data)
-        self.node.create_subscription(DiagnosticArray, "/diagnostics", self.diagnostics.append, RELIABLE)
-        self.goal_pub = self.node.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
-        self.fold_client = self.node.create_client(Trigger, FOLD_SERVICE)
-        self.reset_client = self.node.create_client(Trigger, "/sim_cloth/reset")
-
-    def spin_until(self, condition, timeout_s: float, what: str, killed: str | None = None) -> None:
-        """Spin until ``condition()``; fails on a timeout or on a node that exited (but ``killed``)."""
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            dead = next(((n, p.returncode) for n, p in self.group.processes.items()
-                         if n != killed and p.poll() is not None), None)
-            if dead is not None:
-                raise AssertionError(f"{dead[0]} exited with {dead[1]} while waiting for {what}:\n{self.tail()}")
-            if time.monotonic() > deadline:
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{self.tail()}")
-            self.executor.spin_once(timeout_sec=0.05)
-
-    def tail(self) -> str:
-        self.log.flush()
-        return (self.tmp / "graph.log").read_text()[-6000:]
-
-    def ready(self) -> bool:
-        driver_ok = any(s.name == "ur5_driver" and s.level == DiagnosticStatus.OK
-                        for d in self.diagnostics for s in d.status)
-        return (self.fold_client.service_is_ready() and self.node.count_publishers(PLAN_INFO_TOPIC) > 0
-                and self.node.count_publishers(ACTION_TOPIC) > 0 and self.node.count_publishers(RESULT_TOPIC) > 0
-                and bool(self.particles) and bool(self.observations) and bool(self.statuses) and driver_ok)
-
-    def wait_settled(self) -> None:
-        """Until two particle messages of different stamps are the same: the towel is at rest, so the
-        simulator skips physics and its clock runs at wall speed (while the towel moves it runs as
-        fast as the CPU allows, and node-clock timeouts pass in a fraction of their wall time)."""
-        def settled():
-            clouds = self.particles[-2:]
-            return (len(clouds) == 2 and clouds[0].header.stamp != clouds[1].header.stamp
-                    and bytes(clouds[0].data) == bytes(clouds[1].data))
-
-        self.particles.clear()
-        self.spin_until(settled, 60.0, "the towel to settle")
-
-    def fresh_particles(self, killed: str | None = None) -> np.ndarray:
-        self.particles.clear()
-        self.spin_until(lambda: self.particles, 10.0, "a ground-truth particle message", killed)
-        return cloud_to_particles(self.particles[-1])
-
-    def fold(self, timeout_s: float = FOLD_TIMEOUT_S) -> Trigger.Response:
-        future = self.fold_client.call_async(Trigger.Request())
-        self.spin_until(future.done, timeout_s, "the answer of /fold")
-        return future.result()
 
     def reset_towel(self) -> None:
         """/sim_cloth/reset to the start towel of SEED (retried while the arm still moves)."""
@@ -228,25 +128,15 @@ class Graph:
             self.executor.spin_once(timeout_sec=0.05)
         return future.result()
 
-    def close(self) -> None:
-        self.node.destroy_node()
-        rclpy.try_shutdown(context=self.context)
-        self.group.shutdown()  # SIGINT by pid, SIGKILL after 10 s
-        self.log.close()
-
 
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     graph = None
     try:
         graph = Graph(tmp_path_factory.mktemp("graph"))
-        graph.spin_until(graph.ready, STARTUP_TIMEOUT_S, "the six nodes to come up")
+        graph.wait_ready(STARTUP_TIMEOUT_S)
         graph.wait_settled()
-        goal = numpy_to_image(graph.goal_state.observation.height, "32FC1")
-        goal.header.stamp = graph.node.get_clock().now().to_msg()
-        graph.goal_pub.publish(goal)
-        graph.spin_until(lambda: graph.statuses and graph.statuses[-1].endswith("[goal set]"), 10.0,
-                         "the coordinator to take the goal")
+        graph.set_goal(graph.goal_state.observation.height)
         yield graph
     finally:
         if graph is not None:
@@ -257,7 +147,7 @@ def test_fold_runs_the_iim_loop_and_moves_the_towel_only_by_the_actions(graph):
     goal_particles = graph.workspace.table_to_base(graph.goal_state.particles)  # the sim publishes base_link
     before = graph.fresh_particles()
 
-    answer = graph.fold()
+    answer = graph.fold(FOLD_TIMEOUT_S)
 
     match = re.fullmatch(r"(\d+) step\(s\), final IoU (\d\.\d{3}) to the goal, stopped: (\w+) \(.*\)", answer.message)
     assert match, answer.message
@@ -299,7 +189,7 @@ def test_a_killed_node_makes_fold_time_out_naming_it_and_fold_works_once_it_is_b
     assert graph.requests == []  # nothing moved
 
     graph.restart(node)
-    answer = graph.fold()
+    answer = graph.fold(FOLD_TIMEOUT_S)
     assert answer.success, answer.message
 
 
@@ -317,7 +207,7 @@ def test_a_driver_killed_mid_motion_fails_the_fold_and_fold_works_once_it_is_bac
     assert f"stopped: timeout (no result from ur5_driver within {MOTION_TIMEOUT_S:g} s (node clock))" in answer.message
 
     graph.restart("ur5_driver")
-    answer = graph.fold()
+    answer = graph.fold(FOLD_TIMEOUT_S)
     assert answer.success, answer.message
 
 
