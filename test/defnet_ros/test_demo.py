@@ -10,7 +10,6 @@ import numpy as np
 import pytest
 
 from defnet_core.cli import main
-from defnet_core.metrics import mean_particle_distance_mm
 from defnet_ros.demo import run_demo
 from defnet_ros.testing import build_tiny_model
 from sim_bridge.cell import SimCell
