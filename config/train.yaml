@@ -11,8 +11,10 @@ split:
   val_fraction: 0.1
   seed: 0
 
+# Epochs: what the shipped default model was trained with on 2 CPU cores (models/default/README.md);
+# the references train longer (60+), which a GPU affords.
 vae:                     # FPM VAE, eq. combine_loss with LSR-v2's adaptive margin
-  epochs: 60
+  epochs: 20
   batch_size: 32
   lr: 1.0e-3             # DeFNet: 1e-3 decaying to 1e-5
   lr_final: 1.0e-5
@@ -27,11 +29,14 @@ vae:                     # FPM VAE, eq. combine_loss with LSR-v2's adaptive marg
     widths: [16, 32, 64, 128]
     fc_dim: 256
     max_height_m: 0.05
-    beta: 1.0
+    # 0.01, not 1: the reconstruction term is 0.5 * SSE of heights normalised by max_height_m, and one
+    # towel layer is only 0.16 of that scale; at beta 1 the KL term blurred the decoded sub-goals
+    # (pilot 2: IoU 0.64 against the true masks after 15 epochs; beta 0.02: 0.74 after 6)
+    beta: 0.01
     alpha: 100.0         # DeFNet's gamma
 
 flownet:                 # FAM FlowNet, masked end-point error (FabricFlowNet: Adam 1e-3, wd 1e-4, batch 32)
-  epochs: 60
+  epochs: 30
   batch_size: 32
   lr: 1.0e-3
   weight_decay: 1.0e-4
@@ -47,7 +52,7 @@ flownet:                 # FAM FlowNet, masked end-point error (FabricFlowNet: A
     max_shift_px: 5.0
 
 picknet:                 # FAM PickNet on ground-truth flow, BCE (FabricFlowNet: Adam 1e-4)
-  epochs: 60
+  epochs: 25
   batch_size: 32
   lr: 1.0e-4
   weight_decay: 0.0
@@ -77,12 +82,12 @@ lsr:                     # `defnet build-lsr`
   batch_size: 64         # encoding batch
   roadmap:
     c_max: 80            # DeFNet's
-    tau_bounds: [0.0, 3.0]
+    tau_bounds: [0.0, 100.0]  # "plans" tries cuts from the lowest merge up to min(this, the highest merge)
     tau: null            # null: tuned (tau_search)
     # "plans": the cut whose roadmap plans the validation episodes' fold counts best (lsr.py). LSR-v2's
     # "edges" objective took the finest cut within c_max on our data: 1114 nodes, plan length right
     # for 42 % of the held-out pairs; the "plans" cut of the same latents: 77 % (pilot 2, RESULTS.md)
     tau_search: plans
-    tau_candidates: 32
+    tau_candidates: 48
     min_edge_weight: 1
     min_cluster_size: 1

@@ -48,11 +48,8 @@ def _bench(args) -> int:
 
         figures = bench_policy(nodes=args.nodes, repeats=args.repeats, seed=args.seed)
     elif args.what == "graph":
-        from defnet_core.config import default_model_dir
-        from defnet_ros.bench_graph import bench_graph
-
-        figures = bench_graph(args.model or default_model_dir(), seed=args.seed, grid=args.grid,
-                              say=(lambda *_: None) if args.json else print)
+        argv = [f"--seed={args.seed}", f"--grid={args.grid}"] + ([f"--model={args.model}"] if args.model else [])
+        return _ros_module("defnet_ros.bench_graph", argv + (["--json"] if args.json else []))
     else:  # argparse restricts the choices
         raise AssertionError(args.what)
     if args.json:
@@ -103,10 +100,18 @@ def _generate(args) -> int:
     return 0
 
 
-def _demo(args) -> int:
-    from defnet_ros.demo import main as demo_main  # the one verb that needs ROS: the graph is the product
+def _ros_module(module: str, argv: list[str]) -> int:
+    """Run a defnet_ros module's main in a process of its own: the verbs that drive the ROS graph
+    (demo, bench graph) live in defnet_ros, and defnet_core never imports rclpy."""
+    import subprocess
 
-    return demo_main(args)
+    return subprocess.call([sys.executable, "-m", module, *argv])
+
+
+def _demo(args) -> int:
+    argv = [f"--{k.replace('_', '-')}={v}" for k, v in vars(args).items()
+            if k in ("goal", "goals", "seed", "grid", "out", "model", "max_steps") and v is not None]
+    return _ros_module("defnet_ros.demo", argv)
 
 
 # --- training (defnet_core/train) -------------------------------------------------------------------

@@ -10,6 +10,9 @@ time), and the per-step planning latency at the coordinator (a frame's arrival t
 
 from __future__ import annotations
 
+import argparse
+import json
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -44,3 +47,24 @@ def bench_graph(model_dir, goals=GOALS, seed: int = 1, grid: int | None = None, 
         }
         say(f"{goal}: {figures[goal]}")
     return figures
+
+
+def main(argv=None) -> int:
+    """``defnet bench graph`` = ``python -m defnet_ros.bench_graph`` (see demo.main)."""
+    from defnet_core.config import default_model_dir
+
+    parser = argparse.ArgumentParser(prog="defnet bench graph", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")
+    parser.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
+    parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    args = parser.parse_args(argv)
+    figures = bench_graph(args.model or default_model_dir(), seed=args.seed, grid=args.grid,
+                          say=(lambda *_: None) if args.json else print)
+    if args.json:
+        print(json.dumps(figures))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

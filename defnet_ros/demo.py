@@ -11,6 +11,7 @@ and a ``demo.json`` with the figures; then it shuts the graph down.
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -105,8 +106,24 @@ def run_demo(model_dir, goal_name: str = "diagonal_triangle", goals_file="goals.
     return figures
 
 
-def main(args) -> int:
-    """``defnet demo`` (defnet_core/cli.py parses the flags)."""
+def parse_args(argv=None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="defnet demo", description="the main job: fold a goal through the whole "
+                                     "graph on the simulated cell")
+    parser.add_argument("--goal", default="diagonal_triangle", help="goal name (default: diagonal_triangle)")
+    parser.add_argument("--goals", default="goals.yaml", help="goal file (default: the shipped config/goals.yaml)")
+    parser.add_argument("--seed", type=int, default=1, help="seed of the simulated towel's start and physics")
+    parser.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
+    parser.add_argument("--out", default="out/demo", help="folder for the pictures and demo.json")
+    parser.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")
+    parser.add_argument("--max-steps", type=int, default=None, help="IIM: most pick-and-places "
+                        "(default: config/nodes.yaml's)")
+    return parser.parse_args(argv)
+
+
+def main(argv=None) -> int:
+    """``defnet demo`` = ``python -m defnet_ros.demo`` (the defnet CLI runs this module: defnet_core
+    itself never imports rclpy)."""
+    args = parse_args(argv)
     from defnet_core.config import ConfigError, default_model_dir
     from defnet_core.lsr import RoadmapFileError
     from defnet_core.models.checkpoint import CheckpointError
@@ -127,3 +144,7 @@ def main(args) -> int:
         print(f"defnet demo: {exc}", file=sys.stderr)
         return 1
     return 0 if figures["success"] else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

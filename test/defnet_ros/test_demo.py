@@ -53,8 +53,9 @@ def test_the_demo_folds_through_the_graph_and_writes_its_figures(model_dir, tmp_
     assert any("/fold answered success" in line for line in lines)
 
 
-def test_the_demo_verb_refuses_an_unknown_goal_and_a_folder_without_a_model(model_dir, tmp_path, capsys):
+def test_the_demo_verb_refuses_an_unknown_goal_and_a_folder_without_a_model(model_dir, tmp_path, capfd):
+    # `defnet demo` runs `python -m defnet_ros.demo` in a process of its own: its stderr is the fd's
     assert main(["demo", "--model", str(model_dir), "--goal", "no_such_goal", "--out", str(tmp_path)]) == 2
-    assert "no_such_goal" in capsys.readouterr().err
+    assert "no_such_goal" in capfd.readouterr().err
     assert main(["demo", "--model", str(tmp_path), "--out", str(tmp_path)]) == 2
-    assert f"model folder {str(tmp_path)!r} lacks vae.pt, flownet.pt, picknet.pt, lsr.npz" in capsys.readouterr().err
+    assert f"model folder {str(tmp_path)!r} lacks vae.pt, flownet.pt, picknet.pt, lsr.npz" in capfd.readouterr().err
