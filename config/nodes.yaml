@@ -43,7 +43,7 @@ kinect_ingest:                  # defnet_ros/kinect_ingest.py: Kinect depth -> /
 fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal -> /defnet/subgoal, /defnet/plan_info
   ros__parameters:
     use_sim_time: false         # true on the simulated cell (stamps are then sim time)
-    model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz): must be set
+    model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz); "" = models/default
     device: cpu                 # cpu or cuda[:N]
     seed: 0                     # draw among the shortest paths
     workspace_file: workspace.yaml
@@ -53,7 +53,7 @@ fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal 
 fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-goal -> /defnet/action (base_link)
   ros__parameters:
     use_sim_time: false
-    model_dir: ""               # the same model folder as fpm_planner's
+    model_dir: ""               # the same model folder as fpm_planner's ("" = models/default)
     device: cpu
     workspace_file: workspace.yaml
     camera_file: camera.yaml

@@ -1,6 +1,6 @@
 """bringup: the whole DeFNet graph on the simulated cell, without the launch system.
 
-``python -m defnet_ros.bringup --model-dir MODEL [--grid 9] [--param NODE:NAME:=VALUE ...]``
+``python -m defnet_ros.bringup [--model-dir MODEL] [--grid 9] [--param NODE:NAME:=VALUE ...]``
 starts sim_cloth, kinect_ingest, fpm_planner, fam_proposer, ur5_driver and iim_coordinator, each in
 its own process (``python -m defnet_ros.<node> --ros-args --params-file <config>/nodes.yaml`` plus
 the overrides), prints every line they write prefixed with the node's name, and shuts them all down
@@ -20,7 +20,7 @@ import threading
 import time
 from pathlib import Path
 
-from defnet_core.config import resolve_config_path
+from defnet_core.config import default_model_dir, resolve_config_path
 
 NODES = ("sim_cloth", "kinect_ingest", "fpm_planner", "fam_proposer", "ur5_driver", "iim_coordinator")
 MODEL_NODES = ("fpm_planner", "fam_proposer")
@@ -143,7 +143,8 @@ def run(commands: dict[str, list[str]], env: dict | None = None, stop_timeout_s:
 
 def parse_args(argv=None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="python -m defnet_ros.bringup", description=__doc__.split("\n\n")[0])
-    parser.add_argument("--model-dir", required=True, help="model folder for fpm_planner and fam_proposer")
+    parser.add_argument("--model-dir", default=None,
+                        help="model folder for fpm_planner and fam_proposer (default: the shipped models/default)")
     parser.add_argument("--params-file", default="nodes.yaml",
                         help="node parameters (a path, or a name in the config folder); default nodes.yaml")
     parser.add_argument("--grid", type=int, default=None, help="towel vertices per side (sim_cloth's grid)")
@@ -154,6 +155,7 @@ def parse_args(argv=None) -> argparse.Namespace:
     parser.add_argument("--stop-timeout", type=float, default=10.0,
                         help="seconds from SIGINT to SIGKILL at shutdown (default 10)")
     args = parser.parse_args(argv)
+    args.model_dir = args.model_dir or str(default_model_dir())
     if not Path(args.model_dir).is_dir():
         parser.error(f"--model-dir {args.model_dir!r} is not a folder")
     if args.grid is not None and not 2 <= args.grid <= 64:

@@ -25,6 +25,7 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from defnet_core.config import default_model_dir
 from defnet_core.perception import HeightMapper, KinectConfig, PerceptionInputError
 from defnet_core.policy import DeFNetPolicy, PolicyConfig, PolicyInputError, check_goal_image
 from defnet_core.workspace import WorkspaceConfig
@@ -159,15 +160,16 @@ def declare_policy(node, seed: int = 0) -> tuple[DeFNetPolicy, WorkspaceConfig, 
     """The parameters both model nodes (fpm_planner, fam_proposer) declare, and what they load.
     ``seed`` seeds the draw among shortest paths (the planner's parameter). The action threshold is
     the coordinator's (the IIM's stop), so the policy here keeps every action."""
-    model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz")
+    model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz "
+                        "('': the shipped default model)")
     device = declare(node, "device", "cpu", "torch device, cpu or cuda[:N]")
     workspace_file = declare(node, "workspace_file", "workspace.yaml", "workspace YAML (table pose, ROI)")
     camera_file = declare(node, "camera_file", "camera.yaml",
                           "camera YAML (depth intrinsics and mount for Kinect goals, cloth threshold)")
-    if not model_dir:
-        raise ValueError(f"parameter model_dir of {node.get_name()} must name a model folder, got ''")
+    model_dir = model_dir or default_model_dir()
     workspace, kinect = WorkspaceConfig.load(workspace_file), KinectConfig.load(camera_file)
     config = PolicyConfig(min_action_px=0.0, seed=seed, device=device, mask_threshold_m=kinect.mask_threshold_m)
+    node.get_logger().info(f"model folder {model_dir}")
     return DeFNetPolicy.load(model_dir, config, workspace), workspace, kinect
 
 

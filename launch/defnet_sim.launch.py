@@ -1,7 +1,7 @@
 """The DeFNet graph on the simulated cell, for full ROS 2 installs (the launch system is not on PyPI;
 here, ``python -m defnet_ros.bringup`` starts the same nodes with the same parameters).
 
-    ros2 launch defnet_ros defnet_sim.launch.py model_dir:=/path/to/model [grid:=9]
+    ros2 launch defnet_ros defnet_sim.launch.py [model_dir:=/path/to/model] [grid:=9]
 
 Every node reads share/defnet_ros/config/nodes.yaml; all but sim_cloth (which publishes /clock)
 run on simulated time.
@@ -28,7 +28,8 @@ def generate_launch_description():
                     parameters=[params, *overrides])
 
     return LaunchDescription([
-        DeclareLaunchArgument("model_dir", description="model folder for fpm_planner and fam_proposer"),
+        DeclareLaunchArgument("model_dir", default_value="",
+                              description="model folder for fpm_planner and fam_proposer ('': models/default)"),
         DeclareLaunchArgument("grid", default_value="0", description="towel vertices per side (0: sim.yaml's)"),
         node("sim_cloth", {"grid": grid}),
         node("kinect_ingest", sim_time),

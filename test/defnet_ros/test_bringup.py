@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pytest
 
+from defnet_core.config import default_model_dir
 from defnet_ros.bringup import NODES, ProcessGroup, node_commands, parse_args
 
 REPO = Path(__file__).resolve().parents[2]
@@ -54,6 +55,7 @@ def test_arguments_are_checked(tmp_path, capsys):
     with pytest.raises(SystemExit):
         parse_args(["--model-dir", str(tmp_path), "--grid", "1"])
     assert parse_args(["--model-dir", str(tmp_path), "--grid", "9"]).grid == 9
+    assert parse_args([]).model_dir == str(default_model_dir())  # the shipped model by default
 
 
 def test_output_is_prefixed_and_a_dying_node_shuts_the_rest_down():

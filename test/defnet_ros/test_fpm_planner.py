@@ -137,11 +137,12 @@ def test_a_kinect_depth_goal_is_made_into_a_height_map(graph):
     assert graph.node.goal_error == ""
 
 
-def test_the_planner_needs_a_model_folder(tmp_path):
+def test_the_planner_needs_a_model_folder(tmp_path, monkeypatch):
     context = rclpy.Context()
     rclpy.init(context=context)
     try:
-        with pytest.raises(ValueError, match="model_dir of fpm_planner must name a model folder"):
+        monkeypatch.setenv("DEFNET_MODEL_DIR", str(tmp_path / "default"))  # model_dir '': the default model
+        with pytest.raises(ValueError, match=f"model folder '{tmp_path / 'default'}' not found"):
             FpmPlanner(context=context)
         with pytest.raises(ValueError, match="not found"):
             FpmPlanner(context=context, parameter_overrides=[Parameter("model_dir", value=str(tmp_path / "none"))])
