@@ -63,6 +63,7 @@ def _bench(args) -> int:
 def _eval(args) -> int:
     import logging
 
+    from defnet_core.config import default_model_dir
     from defnet_core.eval import EvalConfig, run_eval
     from defnet_core.lsr import RoadmapFileError
     from defnet_core.models.checkpoint import CheckpointError
@@ -70,7 +71,8 @@ def _eval(args) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     methods = {} if args.methods is None else {"methods": tuple(m.strip() for m in args.methods.split(",") if m.strip())}
-    config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials, model_dir=args.model,
+    config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials,
+                        model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
                         min_action_px=args.min_action_px, figures=not args.no_figures, **methods)
     try:
@@ -253,7 +255,7 @@ def build_parser() -> argparse.ArgumentParser:
                                "random (default: all)")
     evaluate.add_argument("--trials", type=int, default=10, help="trials per (method, goal) (default 10)")
     evaluate.add_argument("--out", default="out/eval", help="results folder; a rerun resumes (default: out/eval)")
-    evaluate.add_argument("--model", default="models/default", help="model folder (default: models/default)")
+    evaluate.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")
     evaluate.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     evaluate.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
     evaluate.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")

@@ -47,7 +47,7 @@ class EvalConfig:
     goals_path: str = "goals.yaml"
     methods: tuple[str, ...] = tuple(METHODS)
     trials: int = 10
-    model_dir: str = "models/default"
+    model_dir: str = "models/default"  # the CLI passes config.default_model_dir()
     workers: int = 1
     grid: int | None = None  # cloth vertices per side; None: config/sim.yaml's
     seed: int = 0
