@@ -12,10 +12,10 @@ export MUJOCO_GL ?= egl
 export AMENT_PREFIX_PATH := $(PREFIX)$(if $(AMENT_PREFIX_PATH),:$(AMENT_PREFIX_PATH))
 export PYTHONDONTWRITEBYTECODE := 1
 
-SOURCES := $(shell find defnet_core sim_bridge defnet_ros config launch resource -type f -not -name '*.pyc' 2>/dev/null) \
+SOURCES := $(shell find defnet_core sim_bridge defnet_ros config launch resource models -type f -not -name '*.pyc' 2>/dev/null) \
            setup.py package.xml requirements.txt
 
-.PHONY: demo test install clean
+.PHONY: demo test install clean default-model
 
 demo: $(STAMP)
 	$(VENV)/bin/defnet demo
@@ -24,6 +24,18 @@ test: $(STAMP)
 	$(PY) -m pytest
 
 install: $(STAMP)
+
+# Retrain the shipped default model from scratch (models/default/README.md): the same 108 seeded
+# shards of episodes, every part with config/train.yaml, the held-out figures. Hours on 2 CPU cores.
+MODEL_DATA ?= data/sim_v1
+MODEL_OUT  ?= out/default-model
+default-model: $(STAMP)
+	$(VENV)/bin/defnet generate --out $(MODEL_DATA) --shards 108 --episodes-per-shard 8 --workers 2 --seed 0
+	rm -rf $(MODEL_OUT)
+	$(VENV)/bin/defnet train all --data $(MODEL_DATA) --out $(MODEL_OUT)
+	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(MODEL_DATA) --json > $(MODEL_OUT)/quality.json
+	rm -f $(MODEL_OUT)/*_last.pt
+	rm -rf models/default && cp -r $(MODEL_OUT) models/default
 
 # The package is installed (not editable) so that data_files lay out lib/defnet_ros/<node> and the
 # ament index marker in the venv prefix; it is reinstalled whenever a source file changes.
