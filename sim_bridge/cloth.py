@@ -30,6 +30,7 @@ from ruckig import InputParameter, Result, Ruckig, Trajectory
 from scipy.spatial.transform import Rotation
 
 from defnet_core.config import load_config, require
+from defnet_core.robot.trajectory import fold_arc
 from defnet_core.workspace import WorkspaceConfig
 
 
@@ -459,7 +460,7 @@ class ClothSim:
 
         Built on the streaming interface: the TCP goes to the cloth surface at the pick point and
         closes (the vertex nearest the fingertip); lift, carry and lower are one jerk-limited move
-        along :func:`_fold_arc` (``lift_height`` high, at most ``speed``), with the held vertex let go
+        along :func:`~defnet_core.robot.trajectory.fold_arc` (``lift_height`` high, at most ``speed``), with the held vertex let go
         one layer above the cloth at the place point (or on the table); then the cloth settles until
         it is quiet. The empty gripper's moves to and from the cloth are not simulated: it has no
         geometry and the cloth is at rest, so stepping them would change nothing.
@@ -491,7 +492,9 @@ class ClothSim:
         vertex = self.close_gripper()
         if vertex is None:   # cannot happen after the surface check; never fold with an empty gripper
             raise PickOutsideCloth(f"pick_xy {pick.tolist()}: closing the gripper grasped nothing")
-        path = _fold_arc(np.array([*pick, pick_z]), np.array([*place, place_z]), lift)
+        # the arc at most half the pick-place distance high (fold_arc says why)
+        height = min(lift, float(np.linalg.norm(place - pick)) / 2)
+        path = fold_arc(np.array([*pick, pick_z]), np.array([*place, place_z]), height, samples=256)
         carry = _sample_path(path, speed, gripper, self.timestep)
         for point in carry:
             self.set_gripper_pose(self.workspace.table_to_base(point))
@@ -528,24 +531,6 @@ def _union_jack_grid(cloth: ClothConfig) -> tuple[np.ndarray, np.ndarray]:
             else:
                 elements += [(low_left, low_right, up_left), (low_right, up_right, up_left)]
     return points, np.array(elements)
-
-
-def _fold_arc(start: np.ndarray, end: np.ndarray, lift: float, samples: int = 256) -> np.ndarray:
-    """(samples, 3) table-frame points of the held point's path: half an ellipse in the vertical
-    plane through ``start`` and ``end``, centred between them, ``lift`` high over their chord.
-
-    A fold turns the flap over the fold line (the perpendicular bisector of pick -> place). While the
-    held point is no further from the fold line's middle than half the pick-place distance, the flap
-    hangs slack and no cloth is peeled off the lower layer (a straight lift / carry / lower does peel:
-    it leaves a standing loop at the crease and the flap short of the place point). So the arc is
-    capped at half the distance high.
-    """
-    height = min(lift, np.linalg.norm(end[:2] - start[:2]) / 2)
-    angle = np.linspace(0.0, np.pi, samples)
-    along = (1.0 - np.cos(angle)) / 2          # 0 at start, 1 at end
-    points = start + along[:, None] * (end - start)
-    points[:, 2] += height * np.sin(angle)
-    return points
 
 
 def _sample_path(path: np.ndarray, speed: float, gripper: GripperConfig, dt: float) -> np.ndarray:

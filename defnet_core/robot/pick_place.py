@@ -1,9 +1,10 @@
 """The pick-and-place primitive: plan it whole, validate it whole, then execute it step by step.
 
-Sequence (issue 5, SoftGym's primitive in REFERENCE.md): home -> above grasp -> down -> close ->
-lift -> transit above place -> down -> open -> up -> home. Moves without the towel (to above the
-grasp, back home) are ruckig joint moves; every move with the gripper near or holding the towel is a
-straight TCP line. Positions are TCP positions in base_link
+Sequence (issue 5, SoftGym's primitive in REFERENCE.md, with the simulator's fold arc for its
+lift / transit / lower): home -> above grasp -> down -> close -> fold arc to the place -> open ->
+up -> home. Moves without the towel (to above the grasp, back home) are ruckig joint moves; every
+move with the gripper near or holding the towel is a TCP path (a line, or the arc of
+:func:`~defnet_core.robot.trajectory.fold_arc`). Positions are TCP positions in base_link
 after :func:`to_base_link`; the orientation is top-down with the jaws closing along pick->place
 (:func:`~defnet_core.robot.kinematics.grasp_rotation`), held through the carry so the towel is not
 twisted. A plan is a tuple of steps (trajectories and gripper commands) for any back end.
@@ -22,7 +23,7 @@ from defnet_core.robot.errors import EmergencyStopped, ExecutionError, GripperEr
 from defnet_core.robot.gripper import Gripper
 from defnet_core.robot.kinematics import Ur5Kinematics, grasp_rotation, pose_from
 from defnet_core.robot.safety import EmergencyStop, SafetyChecker
-from defnet_core.robot.trajectory import JointTrajectory, TrajectoryPlanner
+from defnet_core.robot.trajectory import JointTrajectory, TrajectoryPlanner, fold_arc
 from defnet_core.workspace import WorkspaceConfig
 
 FRAMES = ("base_link", "table", "camera")
@@ -106,14 +107,14 @@ class PickPlacePlanner:
         self.safety.check_joints(current_joints, "current joints")
         grasp = self.safety.check_tcp_position(to_base_link(grasp, frame, self.workspace, T_base_camera), "grasp")
         place = self.safety.check_tcp_position(to_base_link(place, frame, self.workspace, T_base_camera), "place")
-        # The held towel is lifted at most lift_height_m, and no higher than half the fold's length
-        # (the simulated primitive's arc, sim_bridge.cloth): lifting a short fold high drags the whole
-        # towel along instead of folding it.
+        # The held towel follows the fold arc (trajectory.fold_arc, the simulated primitive's path),
+        # at most lift_height_m high and no higher than half the fold's length: lifting a short fold
+        # high drags the whole towel along instead of folding it.
         fold_length = float(np.linalg.norm(place[:2] - grasp[:2]))
-        lift = np.array([0.0, 0.0, min(motion.lift_height_m, max(MIN_LIFT_M, 0.5 * fold_length))])
+        lift = min(motion.lift_height_m, max(MIN_LIFT_M, 0.5 * fold_length))
         approach = np.array([0.0, 0.0, motion.approach_height_m])
-        for position, what in ((grasp + approach, "above grasp"), (grasp + lift, "lift"),
-                               (place + lift, "above place"), (place + approach, "up after place")):
+        for position, what in ((grasp + approach, "above grasp"), ((grasp + place) / 2 + [0.0, 0.0, lift], "arc top"),
+                               (place + approach, "up after place")):
             self.safety.check_tcp_position(position, what)
         try:
             rotation = grasp_rotation(grasp[:2], place[:2])
@@ -128,20 +129,16 @@ class PickPlacePlanner:
                                           moves.joint_move(home, q_above_grasp, "above grasp"), descend])
         # Lines hold the orientation reached above the grasp (the target or its half-turned twin),
         # so the towel is not twisted on the way.
-        lifted = moves.cartesian_line(descend.goal, grasp + lift, "lift")
-        # Carrying the towel, the transit is a straight line at the lift height, as in SoftGym's
-        # primitive (REFERENCE.md): the held corner follows the fold's path. A joint move there
-        # would let it sag or swing by up to ~6 cm over the ROI and drag the towel.
-        transit = moves.cartesian_line(lifted.goal, place + lift, "transit above place")
-        lower = moves.cartesian_line(transit.goal, place, "down to place")
-        carry = JointTrajectory.chain([lifted, transit, lower])
-        rise = moves.cartesian_line(lower.goal, place + approach, "up")
+        # Carrying the towel, the TCP follows the arc in Cartesian space: a joint move there would
+        # let the held corner sag or swing by up to ~6 cm over the ROI and drag the towel.
+        carry = moves.cartesian_path(descend.goal, fold_arc(grasp, place, lift)[1:], "fold arc")
+        rise = moves.cartesian_line(carry.goal, place + approach, "up")
         retreat = JointTrajectory.chain([rise, moves.joint_move(rise.goal, home, "home")])
 
         steps = (TrajectoryStep("to grasp", to_grasp), GripperStep("close", close=True),
                  TrajectoryStep("carry", carry), GripperStep("open", close=False),
                  TrajectoryStep("retreat", retreat))
-        result = PickPlacePlan(steps, self.kinematics.fk(descend.goal), self.kinematics.fk(lower.goal))
+        result = PickPlacePlan(steps, self.kinematics.fk(descend.goal), self.kinematics.fk(carry.goal))
         self.validate(result)
         return result
 

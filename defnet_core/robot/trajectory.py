@@ -1,9 +1,10 @@
-"""Sampled joint trajectories: ruckig jerk-limited joint moves and straight-line Cartesian moves.
+"""Sampled joint trajectories: ruckig jerk-limited joint moves and Cartesian paths (lines, the fold arc).
 
 DESIGN.md "Robot": free ruckig has no intermediate waypoints, so every move is a rest-to-rest
-state-to-state segment and the segments are chained. A Cartesian line is a 1-D ruckig profile of the
-path length with IK per sample (REFERENCE.md: 0.04 ms per sample); its joint velocities are the
-TCP's velocity mapped through the inverse frame Jacobian, so positions and velocities agree.
+state-to-state segment and the segments are chained. A Cartesian path (a polyline: a line, or the
+fold arc sampled) is a 1-D ruckig profile of its length with IK per sample (REFERENCE.md: 0.04 ms
+per sample); its joint velocities are the TCP's velocity mapped through the inverse frame
+Jacobian, so positions and velocities agree.
 """
 
 from __future__ import annotations
@@ -19,6 +20,25 @@ from defnet_core.robot.kinematics import Ur5Kinematics
 
 # Consecutive segments must meet within this (rad); it is far below any joint's resolution.
 _JOIN_TOLERANCE_RAD = 1e-6
+
+
+def fold_arc(start, end, height: float, samples: int = 64) -> np.ndarray:
+    """(samples, 3) points of the held point's path from ``start`` to ``end``: half an ellipse in the
+    vertical plane through them, centred between them, ``height`` over their chord.
+
+    A fold turns the flap over the fold line (the perpendicular bisector of pick -> place). While the
+    held point is no further from the fold line's middle than half the pick-place distance, the flap
+    hangs slack and no cloth is peeled off the lower layer; a straight lift / carry / lower does peel
+    (its corners lie up to 41 % further out: it drags the towel, leaves a standing loop at the crease
+    and the flap short of the place point). So callers cap ``height`` at half the distance. The
+    simulated primitive (sim_bridge.cloth) and the robot's carry (robot.pick_place) both follow it.
+    """
+    start, end = np.asarray(start, dtype=np.float64), np.asarray(end, dtype=np.float64)
+    angle = np.linspace(0.0, np.pi, samples)
+    along = (1.0 - np.cos(angle)) / 2          # 0 at start, 1 at end
+    points = start + along[:, None] * (end - start)
+    points[:, 2] += height * np.sin(angle)
+    return points
 
 
 @dataclass(frozen=True)
@@ -132,38 +152,49 @@ class TrajectoryPlanner:
 
     def cartesian_line(self, q_start, goal_position, name: str = "line") -> JointTrajectory:
         """The TCP from its pose at ``q_start`` along the straight line to ``goal_position``
-        (base_link, m), its orientation held, rest to rest, by a 1-D ruckig profile of the path
+        (base_link, m), its orientation held (see :meth:`cartesian_path`)."""
+        goal_position = np.asarray(goal_position, dtype=np.float64)
+        if goal_position.shape != (3,) or not np.all(np.isfinite(goal_position)):
+            raise ValueError(f"goal_position must be 3 finite numbers (m, base_link), got {goal_position!r}")
+        return self.cartesian_path(q_start, goal_position[None], name)
+
+    def cartesian_path(self, q_start, waypoints, name: str = "path") -> JointTrajectory:
+        """The TCP from its pose at ``q_start`` along the polyline through ``waypoints`` ((M, 3),
+        base_link, m), its orientation held, rest to rest, by a 1-D ruckig profile of the path
         length (cartesian speed / acceleration / jerk) with IK per sample seeded from the last.
         Raises :class:`IkError` (reachability) where a sample has no IK solution or the Jacobian
         is singular."""
         q_start = self.kinematics.as_joints(q_start, "q_start")
-        goal_position = np.asarray(goal_position, dtype=np.float64)
-        if goal_position.shape != (3,) or not np.all(np.isfinite(goal_position)):
-            raise ValueError(f"goal_position must be 3 finite numbers (m, base_link), got {goal_position!r}")
+        waypoints = np.asarray(waypoints, dtype=np.float64)
+        if waypoints.ndim != 2 or waypoints.shape[1] != 3 or not np.all(np.isfinite(waypoints)):
+            raise ValueError(f"waypoints must be (M, 3) finite positions (m, base_link), got shape {waypoints.shape}")
         start_pose = self.kinematics.fk(q_start)
-        delta = goal_position - start_pose[:3, 3]
-        length = float(np.linalg.norm(delta))
-        if length < 1e-9:
+        points = np.concatenate([start_pose[:3, 3][None], waypoints])
+        lengths = np.linalg.norm(np.diff(points, axis=0), axis=1)
+        points, lengths = np.concatenate([points[:1], points[1:][lengths > 1e-12]]), lengths[lengths > 1e-12]
+        if len(lengths) == 0:
             return JointTrajectory([0.0], [q_start], [np.zeros(6)], ((name, 0.0, 0.0),))
-        direction = delta / length
+        arc = np.concatenate([[0.0], np.cumsum(lengths)])
+        directions = np.diff(points, axis=0) / lengths[:, None]
         inp = ruckig.InputParameter(1)
         inp.current_position = [0.0]
-        inp.target_position = [length]
+        inp.target_position = [float(arc[-1])]
         inp.max_velocity = [self.motion.cartesian_speed_m_s]
         inp.max_acceleration = [self.motion.cartesian_acceleration_m_s2]
         inp.max_jerk = [self.motion.cartesian_jerk_m_s3]
         profile = ruckig.Trajectory(1)
         result = self._path_otg.calculate(inp, profile)
         if result not in (ruckig.Result.Working, ruckig.Result.Finished):
-            raise ValueError(f"ruckig could not plan {name} of {length:.4f} m: {result}")
+            raise ValueError(f"ruckig could not plan {name} of {arc[-1]:.4f} m: {result}")
         times = _sample_times(profile.duration, self.motion.sample_rate_hz)
         positions, velocities = [q_start], [np.zeros(6)]
         pose = start_pose.copy()
         for t in times[1:]:
             (s,), (s_dot,), _ = profile.at_time(float(t))
-            pose[:3, 3] = start_pose[:3, 3] + s * direction
+            piece = min(int(np.searchsorted(arc, s, side="right")) - 1, len(lengths) - 1)
+            pose[:3, 3] = points[piece] + (s - arc[piece]) * directions[piece]
             q = self.kinematics.ik(pose, positions[-1])
-            twist = np.concatenate([s_dot * direction, np.zeros(3)])
+            twist = np.concatenate([s_dot * directions[piece], np.zeros(3)])
             try:
                 q_dot = np.linalg.solve(self.kinematics.jacobian(q), twist)
             except np.linalg.LinAlgError as exc:

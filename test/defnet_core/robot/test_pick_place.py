@@ -59,13 +59,19 @@ def test_the_sequence_and_its_heights(planner, plan):
     assert plan.steps[1].close and not plan.steps[3].close
     to_grasp, carry, retreat = plan.steps[0], plan.steps[2], plan.steps[4]
     assert [s[0] for s in to_grasp.trajectory.segments] == ["to home", "above grasp", "down to grasp"]
-    assert [s[0] for s in carry.trajectory.segments] == ["lift", "transit above place", "down to place"]
+    assert [s[0] for s in carry.trajectory.segments] == ["fold arc"]
     assert [s[0] for s in retreat.trajectory.segments] == ["up", "home"]
     fk = planner.kinematics.fk
     np.testing.assert_allclose(fk(_segment_end(to_grasp, "above grasp"))[:3, 3], [0.55, 0.05, 0.01 + 0.08], atol=1e-6)
     np.testing.assert_allclose(fk(to_grasp.trajectory.goal)[:3, 3], [0.55, 0.05, 0.01], atol=1e-6)
-    np.testing.assert_allclose(fk(_segment_end(carry, "lift"))[:3, 3], [0.55, 0.05, 0.11], atol=1e-6)
-    np.testing.assert_allclose(fk(_segment_end(carry, "transit above place"))[:3, 3], [0.35, -0.05, 0.11], atol=1e-6)
+    # the fold arc: half an ellipse over the chord, its top midway, lift_height_m (0.10) high, since
+    # half the 0.224 m fold is more; every sample within the ellipse's slack bound (no peeling)
+    tcp = np.array([fk(q)[:3, 3] for q in carry.trajectory.positions])
+    top = tcp[np.argmax(tcp[:, 2])]
+    np.testing.assert_allclose(top, [0.45, 0.0, 0.11], atol=2e-3)
+    middle, half = np.array([0.45, 0.0]), np.linalg.norm([0.2, 0.1]) / 2
+    along = (tcp[:, :2] - middle) @ (np.array([-0.2, -0.1]) / (2 * half))
+    assert np.all((along / half) ** 2 + ((tcp[:, 2] - 0.01) / 0.10) ** 2 <= 1.0 + 1e-3)
     np.testing.assert_allclose(fk(carry.trajectory.goal)[:3, 3], [0.35, -0.05, 0.01], atol=1e-6)
     np.testing.assert_allclose(fk(_segment_end(retreat, "up"))[:3, 3], [0.35, -0.05, 0.09], atol=1e-6)
     np.testing.assert_allclose(retreat.trajectory.goal, HOME, atol=1e-9)
@@ -181,9 +187,12 @@ def test_folds_from_every_roi_corner_plan_within_limits(planner, corner):
 
 
 def test_a_short_fold_lifts_the_towel_half_its_length(planner):
-    # 6 cm from grasp to place: the carry rises 3 cm, not lift_height_m's 10 cm
-    short = planner.plan([0.45, 0.0, 0.01], [0.45, 0.06, 0.01], HOME)
-    carry = short.steps[2]
-    np.testing.assert_allclose(planner.kinematics.fk(_segment_end(carry, "lift"))[:3, 3], [0.45, 0.0, 0.04], atol=1e-6)
+    # 6 cm from grasp to place: the arc rises 3 cm, not lift_height_m's 10 cm
+    def top(plan):
+        tcp = np.array([planner.kinematics.fk(q)[:3, 3] for q in plan.steps[2].trajectory.positions])
+        return tcp[np.argmax(tcp[:, 2])]
+
+    np.testing.assert_allclose(top(planner.plan([0.45, 0.0, 0.01], [0.45, 0.06, 0.01], HOME)), [0.45, 0.03, 0.04],
+                               atol=1e-3)
     tiny = planner.plan([0.45, 0.0, 0.01], [0.45, 0.004, 0.01], HOME)
-    assert planner.kinematics.fk(_segment_end(tiny.steps[2], "lift"))[2, 3] == pytest.approx(0.01 + MIN_LIFT_M)
+    assert top(tiny)[2] == pytest.approx(0.01 + MIN_LIFT_M, abs=5e-4)  # the samples straddle the top
