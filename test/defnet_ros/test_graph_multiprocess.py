@@ -56,7 +56,7 @@ GOAL = "corner_in"
 MAX_STEPS = 2
 STARTUP_TIMEOUT_S = 90.0   # wall: six Python processes importing torch, MuJoCo, Pinocchio, rclpy on shared cores
 FOLD_TIMEOUT_S = 120.0     # wall: two pick-and-places on the 9x9 towel and their plans
-PLAN_TIMEOUT_S = 5.0       # node clock (sim time, wall speed while idle): the fault tests wait this long
+PLAN_TIMEOUT_S = 10.0      # node clock (sim time, wall speed while idle): the fault tests wait this long
 MOTION_TIMEOUT_S = 15.0    # node clock: one pick-and-place is ~5 s of simulated arm motion
 SLACK_M = 0.02             # layering and settling on top of the actions' own lengths
 
