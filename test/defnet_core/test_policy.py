@@ -171,6 +171,32 @@ class StaticEnv:
         self.executed.append((pick_xy, place_xy))
 
 
+class ScriptedEnv:
+    """Observes ``observations[i]`` after i executed actions (the last one repeats)."""
+
+    def __init__(self, observations):
+        self.observations, self.executed = observations, []
+
+    def observe(self):
+        return self.observations[min(len(self.executed), len(self.observations) - 1)]
+
+    def execute(self, pick_xy, place_xy):
+        self.executed.append((pick_xy, place_xy))
+
+
+def test_stop_plan_grew_when_an_action_leads_away_from_the_goal(models, chain, states):
+    # one corner in -> (action) -> flat: the plan to two corners in grows from 1 step to 2
+    env = ScriptedEnv([states[1], states[0]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
+    assert episode.stop_reason == "plan_grew" and len(env.executed) == 1
+    assert [len(plan) for plan in episode.plans] == [1, 2]
+    assert episode.stop_detail == "2 step(s) planned after the action, 1 before it"
+    # an action that leaves the plan as long is retried: flat -> flat keeps 2 steps until max_steps
+    env = ScriptedEnv([states[0]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=3)
+    assert episode.stop_reason == "max_steps" and len(env.executed) == 3
+
+
 def test_stop_no_path_between_roadmap_components(models, states, latents):
     split = Roadmap(np.stack([latents[0], latents[0] + 9, latents[2], latents[2] + 9]), np.ones(4),
                     np.array([[0, 1], [2, 3]]), np.ones(2), {}, 0.0, LSRConfig())

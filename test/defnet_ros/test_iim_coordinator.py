@@ -53,6 +53,7 @@ class ScriptedCell:
         self.node = node
         self.observation = FLAT
         self.outcomes = ["planned"]
+        self.steps_remaining = [1]  # of a "planned" outcome, by executed actions as ``outcomes``
         self.action_m = 0.1
         self.driver = "done"
         self.camera_up = True
@@ -93,7 +94,8 @@ class ScriptedCell:
 
     def plan(self, header: Header) -> None:
         outcome = self.outcomes[min(len(self.requests), len(self.outcomes) - 1)]
-        info = PlanInfo(outcome, f"scripted {outcome}", steps_remaining=int(outcome == "planned"),
+        steps = self.steps_remaining[min(len(self.requests), len(self.steps_remaining) - 1)]
+        info = PlanInfo(outcome, f"scripted {outcome}", steps_remaining=steps if outcome == "planned" else 0,
                         goal_stamp_ns=GOAL_SEC * 10**9)
         if outcome == "planned":
             self.subgoal_pub.publish(numpy_to_image(FOLDED, "32FC1", header))
@@ -242,6 +244,19 @@ def test_the_fold_runs_until_the_plan_is_empty(make_rig):
         assert t.observation_s + t.planning_s + t.motion_s <= t.step_s + 1e-6
         # the scripted planner and proposer answer a frame at once, and frames come every 50 ms
         assert t.planning_s < t.step_s and t.observation_s <= t.step_s
+
+
+def test_a_plan_that_grows_after_an_action_ends_the_fold(make_rig):
+    rig = make_rig()
+    rig.cell.steps_remaining = [1, 2]  # one step to go; after the action, two
+    rig.set_goal(goal_image())
+
+    answer = rig.call(rig.fold_client)
+
+    assert answer.success, answer.message
+    assert "1 step(s), final IoU" in answer.message
+    assert answer.message.endswith("stopped: plan_grew (2 step(s) planned after the action, 1 before it)")
+    assert len(rig.cell.requests) == 1
 
 
 def test_the_fold_stops_after_max_steps_and_on_the_goal_state_iou_is_one(make_rig):
