@@ -379,11 +379,11 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     act towards the plan's first sub-goal, execute, observe, repeat.
 
     Its stops: the plan is empty, the action is too short, ``max_steps`` actions, and one of ours,
-    ``plan_grew``: a replan after an action that has more steps than the plan before it. The towel
-    then lies off the path the roadmap knows (e.g. a fold that landed between two nodes), and the
-    roadmap's way back to the goal leads through earlier states (unfolding to the flat towel): in
-    simulation, following it crumpled a towel one fold away from its goal (the roadmap path went
-    back through the flat state). An action that did not help leaves the plan as long and is retried.
+    ``plan_grew``: a replan after an action that has more steps than the episode's first plan. The
+    towel then lies off every path the roadmap knows from its start (e.g. a fold that landed between
+    two nodes), and the roadmap's way to the goal leads back through earlier states (unfolding to
+    the flat towel): in simulation, following it crumpled a towel one fold away from its goal. A plan
+    that stays within the first one's length is followed (an action that did not help is retried).
 
     ``propose(observation, plan)`` chooses the action (default: the FAM towards ``plan.subgoal(0)``;
     the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
@@ -401,12 +401,13 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
             plan = policy.plan(observation, goal)
         except NoPathError as exc:
             return episode.stop("no_path", str(exc))
-        previous = episode.plans[-1] if episode.plans else None
+        first = episode.plans[0] if episode.plans else None
         episode.plans.append(plan)
         if plan.is_empty:
             return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
-        if previous is not None and len(plan) > len(previous):
-            return episode.stop("plan_grew", f"{len(plan)} step(s) planned after the action, {len(previous)} before it")
+        if first is not None and len(plan) > len(first):
+            return episode.stop("plan_grew", f"{len(plan)} step(s) planned after {len(episode.actions)} action(s), "
+                                             f"{len(first)} at the start")
         action = propose(observation, plan)
         if action.too_short:
             return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")

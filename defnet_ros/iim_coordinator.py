@@ -5,9 +5,9 @@ stamped after the arm is back home and the towel had ``settle_s`` to settle), th
 for it (plan info + sub-goal) and the proposer's action for it, all matched by the observation's
 stamp, sends the action to ur5_driver and waits for its result; it stops when the plan is empty, the
 action is shorter than ``min_action_px``, after ``max_steps`` actions, or when a replan after an
-action has more steps than the plan before it (``plan_grew``: the towel left the roadmap's path, see
-defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when something fails (it
-then answers false with the reason).
+action has more steps than the fold's first plan (``plan_grew``: the towel left the roadmap's
+paths, see defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when
+something fails (it then answers false with the reason).
 Interfaces (QoS in brackets):
 
 - ``/fold`` std_srvs/Trigger: runs one fold to the latest goal and answers when it ends: ``success``
@@ -298,7 +298,7 @@ class IimCoordinator(Node):
 
     # --- the IIM loop --------------------------------------------------------------------------------
     def fold(self, goal: Goal) -> FoldReport:
-        steps, current, planned_before = 0, None, None
+        steps, current, first_plan = 0, None, None
         ready_ns, ready_wall = self.now_ns(), time.monotonic()
         try:
             while True:
@@ -310,10 +310,10 @@ class IimCoordinator(Node):
                     raise FoldAborted("plan_empty", info.message)
                 if not info.ok:
                     raise FoldAborted(info.outcome, f"fpm_planner: {info.message}")
-                if planned_before is not None and info.steps_remaining > planned_before:
-                    raise FoldAborted("plan_grew", f"{info.steps_remaining} step(s) planned after the action, "
-                                                   f"{planned_before} before it")
-                planned_before = info.steps_remaining
+                if first_plan is not None and info.steps_remaining > first_plan:
+                    raise FoldAborted("plan_grew", f"{info.steps_remaining} step(s) planned after {steps} action(s), "
+                                                   f"{first_plan} at the start")
+                first_plan = info.steps_remaining if first_plan is None else first_plan
                 if len(points) != 2:
                     raise FoldAborted("no_action", "fam_proposer proposed no action (its log says why)")
                 length_px = float(np.linalg.norm(points[1, :2] - points[0, :2])) / self.workspace.metres_per_pixel

@@ -190,7 +190,7 @@ def test_stop_plan_grew_when_an_action_leads_away_from_the_goal(models, chain, s
     episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
     assert episode.stop_reason == "plan_grew" and len(env.executed) == 1
     assert [len(plan) for plan in episode.plans] == [1, 2]
-    assert episode.stop_detail == "2 step(s) planned after the action, 1 before it"
+    assert episode.stop_detail == "2 step(s) planned after 1 action(s), 1 at the start"
     # an action that leaves the plan as long is retried: flat -> flat keeps 2 steps until max_steps
     env = ScriptedEnv([states[0]])
     episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=3)

@@ -255,7 +255,7 @@ def test_a_plan_that_grows_after_an_action_ends_the_fold(make_rig):
 
     assert answer.success, answer.message
     assert "1 step(s), final IoU" in answer.message
-    assert answer.message.endswith("stopped: plan_grew (2 step(s) planned after the action, 1 before it)")
+    assert answer.message.endswith("stopped: plan_grew (2 step(s) planned after 1 action(s), 1 at the start)")
     assert len(rig.cell.requests) == 1
 
 
