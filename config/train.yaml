@@ -52,7 +52,7 @@ flownet:                 # FAM FlowNet, masked end-point error (FabricFlowNet: A
     max_shift_px: 5.0
 
 picknet:                 # FAM PickNet on ground-truth flow, BCE (FabricFlowNet: Adam 1e-4)
-  epochs: 25
+  epochs: 45
   batch_size: 32
   lr: 1.0e-4
   weight_decay: 0.0
