@@ -47,3 +47,12 @@ def test_node_executable(node):
 
 def test_cli_entry_point():
     assert os.access(PREFIX / "bin" / "defnet", os.X_OK)
+
+
+def test_the_default_model_is_installed_with_the_package():
+    # an installed defnet (no checkout) finds it: defnet_core.config.default_model_dir's last resort
+    share = PREFIX / "share/defnet_ros/models/default"
+    for name in ("vae.pt", "flownet.pt", "picknet.pt", "apm.pt", "lsr.npz", "model.yaml", "README.md",
+                 "curves/vae_loss.csv"):
+        assert (share / name).is_file(), name
+    assert not list(share.glob("*_last.pt"))  # resume checkpoints are not shipped
