@@ -45,6 +45,7 @@ fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal 
     use_sim_time: false         # true on the simulated cell (stamps are then sim time)
     model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz); "" = models/default
     device: cpu                 # cpu or cuda[:N]
+    torch_threads: 1            # CPU threads for inference (the graph's six processes share the cores)
     seed: 0                     # draw among the shortest paths
     workspace_file: workspace.yaml
     camera_file: camera.yaml    # Kinect depth goals are made into height maps with its intrinsics and mount
@@ -55,6 +56,7 @@ fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-
     use_sim_time: false
     model_dir: ""               # the same model folder as fpm_planner's ("" = models/default)
     device: cpu
+    torch_threads: 1
     workspace_file: workspace.yaml
     camera_file: camera.yaml
     layer_thickness_m: 0.008    # place height = surface under it + one layer (sim.yaml: two particle radii)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import Image
@@ -163,6 +164,9 @@ def declare_policy(node, seed: int = 0) -> tuple[DeFNetPolicy, WorkspaceConfig, 
     model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz "
                         "('': the shipped default model)")
     device = declare(node, "device", "cpu", "torch device, cpu or cuda[:N]")
+    # one thread by default: the graph runs six processes; torch's default of one thread per core
+    # in each model node left its OpenMP threads competing with the simulator for the cores
+    torch.set_num_threads(declare(node, "torch_threads", 1, "torch CPU threads for this node's inference", 1, 64))
     workspace_file = declare(node, "workspace_file", "workspace.yaml", "workspace YAML (table pose, ROI)")
     camera_file = declare(node, "camera_file", "camera.yaml",
                           "camera YAML (depth intrinsics and mount for Kinect goals, cloth threshold)")
