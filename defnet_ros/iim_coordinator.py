@@ -67,7 +67,7 @@ from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, DEBUG_IMAGE_TOP
                                        STEP_TIMING_TOPIC, SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
                                        stamp_ns)
 from defnet_ros.params import declare
-from defnet_ros.ur5_driver import REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
+from defnet_ros.ur5_driver import DRIVER_NODE, REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
 
 BUFFER_SIZE = 20  # messages of each input kept by stamp: a few seconds of camera frames
 # Why a fold ended: the IIM's own stops (success) and the failures.
@@ -385,9 +385,10 @@ class IimCoordinator(Node):
             self._motion_stamp = stamp
         self.set_status(f"folding: step {step + 1}/{self.max_steps}: the arm executes the action")
         try:
-            # a reliable, volatile request reaches only a driver already matched: wait for the match
-            # (just after start-up, or a driver restart, discovery may still be under way)
-            self.wait_for(lambda: True if self.request_pub.get_subscription_count() > 0 else None,
+            # a reliable, volatile request reaches only a driver already matched: wait until the
+            # driver's own subscription is in the graph and matched (just after start-up discovery may
+            # still be under way; any other subscriber, a logger or a test, does not count)
+            self.wait_for(lambda: True if self.driver_subscribed() else None,
                           self.plan_timeout_s, f"ur5_driver subscribed to {REQUEST_TOPIC}")
             self.request_pub.publish(request)
             try:
@@ -403,6 +404,10 @@ class IimCoordinator(Node):
             raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} during action {step + 1}: {message}")
         if not success:
             raise FoldAborted(f"driver_{outcome.replace(' ', '_')}", f"ur5_driver: {message}")
+
+    def driver_subscribed(self) -> bool:
+        return self.request_pub.get_subscription_count() > 0 and any(
+            info.node_name == DRIVER_NODE for info in self.get_subscriptions_info_by_topic(REQUEST_TOPIC))
 
     def wait_for(self, find, timeout_s: float, what: str, cancellable: bool = True):
         """``find()`` (called under the input lock) once it is not None; FoldAborted after ``timeout_s``

@@ -59,6 +59,7 @@ from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.kinect_ingest import OBSERVATION_FRAME
 from defnet_ros.params import declare
 
+DRIVER_NODE = "ur5_driver"
 REQUEST_TOPIC = "/ur5_driver/pick_place"
 RESULT_TOPIC = "/ur5_driver/result"
 STOP_SERVICE = "/ur5_driver/stop"
@@ -139,7 +140,7 @@ def trajectory_message(joint_names, times, positions, velocities) -> JointTrajec
 
 class Ur5Driver(Node):
     def __init__(self, **node_kwargs):
-        super().__init__("ur5_driver", **node_kwargs)
+        super().__init__(DRIVER_NODE, **node_kwargs)
         backend = declare(self, "backend", "topic", f"motion back end, one of {BACKENDS}")
         gripper = declare(self, "gripper", "topic", f"gripper, one of {GRIPPERS}")
         robot_file = declare(self, "robot_file", "robot.yaml",

@@ -45,6 +45,7 @@ from defnet_ros.conversions import points_to_pose_array, pose_array_to_points
 from defnet_ros.graph_messages import BASE_FRAME, FOLD_CANCEL_SERVICE
 from defnet_ros.sim_graph import SimGraph
 from defnet_ros.testing import build_tiny_model
+from defnet_ros.ur5_driver import REQUEST_TOPIC
 from sim_bridge.cell import SimCell
 from sim_bridge.cloth import SimConfig
 from sim_bridge.goals import GoalLibrary
@@ -117,6 +118,12 @@ class Graph(SimGraph):
         self.group.start_node(node)
         sign_of_life.clear()
         self.spin_until(lambda: sign_of_life and self.ready(), STARTUP_TIMEOUT_S, f"{node} to come back")
+        if node == "ur5_driver":
+            # the killed driver's request subscription stays in the graph until its lease ends, and a
+            # request published to it is lost: the driver is back once only the new one is there
+            self.spin_until(lambda: sum(i.node_name == "ur5_driver" for i in
+                                        self.node.get_subscriptions_info_by_topic(REQUEST_TOPIC)) == 1,
+                            STARTUP_TIMEOUT_S, "the killed driver's endpoint to leave the graph")
 
     def fold_without(self, dead: str, future=None) -> Trigger.Response:
         """/fold (or the answer of ``future``) while ``dead`` is down (spin_until stops at a dead process)."""

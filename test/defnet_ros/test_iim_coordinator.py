@@ -127,14 +127,15 @@ class ScriptedCell:
 
 
 class Rig:
-    def __init__(self, **parameters):
+    def __init__(self, peer_name="ur5_driver", **parameters):
         self.context = rclpy.Context()
         rclpy.init(context=self.context)
         overrides = [Parameter(k, value=v) for k, v in {"settle_s": 0.0, "plan_timeout_s": 5.0,
                                                         "motion_timeout_s": 5.0,
                                                         "status_period_s": 0.1, **parameters}.items()]
         self.coordinator = IimCoordinator(context=self.context, parameter_overrides=overrides)
-        self.peer = rclpy.create_node("scripted_cell", context=self.context)
+        # the peer plays the driver too, and the coordinator sends requests only to a node of that name
+        self.peer = rclpy.create_node(peer_name, context=self.context)
         self.cell = ScriptedCell(self.peer)
         self.fold_client = self.peer.create_client(Trigger, FOLD_SERVICE)
         self.cancel_client = self.peer.create_client(Trigger, FOLD_CANCEL_SERVICE)
@@ -370,6 +371,16 @@ def test_an_observation_that_the_proposer_missed_is_skipped(make_rig):
     answer = rig.call(rig.fold_client)
 
     assert answer.success and answer.message.startswith("1 step(s)")
+
+
+def test_requests_wait_for_the_driver_itself_not_any_subscriber(make_rig):
+    rig = make_rig(peer_name="request_logger")  # subscribes to the requests, but is not ur5_driver
+    rig.set_goal(goal_image())
+
+    answer = rig.call(rig.fold_client)
+
+    assert not answer.success and rig.cell.requests == []
+    assert "stopped: timeout (no ur5_driver subscribed to /ur5_driver/pick_place within 5 s" in answer.message
 
 
 def test_a_driver_that_refuses_ends_the_fold_with_its_reason(make_rig):
