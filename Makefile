@@ -35,7 +35,8 @@ default-model: $(STAMP)
 	$(VENV)/bin/defnet train all --data $(MODEL_DATA) --out $(MODEL_OUT)
 	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(MODEL_DATA) --json > $(MODEL_OUT)/quality.json
 	rm -f $(MODEL_OUT)/*_last.pt
-	rm -rf models/default && cp -r $(MODEL_OUT) models/default
+	cp -r $(MODEL_OUT)/. models/default/
+	@echo "models/default now holds the retrained parts; its README.md (model card) and eval/ still describe the previous model: update them (defnet eval, RESULTS.md)"
 
 # The package is installed (not editable) so that data_files lay out lib/defnet_ros/<node> and the
 # ament index marker in the venv prefix; it is reinstalled whenever a source file changes.
