@@ -72,6 +72,18 @@ def sim_file(folder: Path) -> Path:
     return path
 
 
+def robot_file(folder: Path) -> Path:
+    """robot.yaml whose driver waits 3 s (node clock) for a joint state mid-motion, not 0.5 s: on two
+    shared cores, a node restarted just before a fold was seen to starve the driver's joint-state
+    callbacks for 1.7 s (a motion fault). The watchdog itself is test_ur5_driver's; here it is the
+    killed and restarted nodes that are under test."""
+    config = load_yaml("robot.yaml")
+    config["topic_backend"]["joint_state_timeout_s"] = 3.0
+    path = folder / "robot_patient.yaml"
+    path.write_text(yaml.safe_dump(config))
+    return path
+
+
 class Graph(SimGraph):
     def __init__(self, tmp: Path):
         self.tmp = tmp
@@ -86,7 +98,8 @@ class Graph(SimGraph):
         self.model_dir = build_tiny_model(tmp / "model", [start.height, self.goal_state.observation.height])
         self.workspace = WorkspaceConfig.load()
         super().__init__(self.model_dir, tmp / "graph.log", GRID, params=[
-            f"sim_cloth:sim_file:={sim_path}", f"sim_cloth:seed:={SEED}", "sim_cloth:camera_rate_hz:=2.0",
+            f"sim_cloth:sim_file:={sim_path}", f"ur5_driver:robot_file:={robot_file(tmp)}",
+            f"sim_cloth:seed:={SEED}", "sim_cloth:camera_rate_hz:=2.0",
             "sim_cloth:publish_color:=false", "ur5_driver:diagnostics_period_s:=0.2",
             f"iim_coordinator:max_steps:={MAX_STEPS}", "iim_coordinator:min_action_px:=0.0",
             f"iim_coordinator:plan_timeout_s:={PLAN_TIMEOUT_S}",
