@@ -110,12 +110,6 @@ def _ros_module(module: str, argv: list[str]) -> int:
     return subprocess.call([sys.executable, "-m", module, *argv])
 
 
-def _demo(args) -> int:
-    argv = [f"--{k.replace('_', '-')}={v}" for k, v in vars(args).items()
-            if k in ("goal", "goals", "seed", "grid", "out", "model", "max_steps") and v is not None]
-    return _ros_module("defnet_ros.demo", argv)
-
-
 # --- training (defnet_core/train) -------------------------------------------------------------------
 def _training_errors() -> tuple:
     """The errors of bad input to training: reported as one line, not a traceback."""
@@ -208,22 +202,17 @@ def build_parser() -> argparse.ArgumentParser:
     goals.add_argument("--goals", default="goals.yaml", help="goal file (default: the shipped config/goals.yaml)")
     goals.set_defaults(run=_goals)
 
-    for name, help_text, default_out in (("sim-fold", "execute a goal's fold sequence in the simulator (oracle)", "out/sim-fold"),
-                                         ("demo", "the main job (make demo)", "out/demo")):
-        verb = verbs.add_parser(name, help=help_text)
-        if name == "sim-fold":
-            verb.add_argument("goal", help="goal name from the goal file")
-        else:
-            verb.add_argument("--goal", default="diagonal_triangle", help="goal name (default: diagonal_triangle)")
-        verb.add_argument("--goals", default="goals.yaml", help="goal file (default: the shipped config/goals.yaml)")
-        verb.add_argument("--seed", type=int, default=1, help="seed of the trial's randomised start and physics")
-        verb.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
-        verb.add_argument("--out", default=default_out, help=f"folder for the pictures (default: {default_out})")
-        if name == "demo":
-            verb.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")
-            verb.add_argument("--max-steps", type=int, default=None,
-                              help="IIM: most pick-and-places (default: config/nodes.yaml's)")
-        verb.set_defaults(run=_sim_fold if name == "sim-fold" else _demo)
+    sim_fold = verbs.add_parser("sim-fold", help="execute a goal's fold sequence in the simulator (oracle)")
+    sim_fold.add_argument("goal", help="goal name from the goal file")
+    sim_fold.add_argument("--goals", default="goals.yaml", help="goal file (default: the shipped config/goals.yaml)")
+    sim_fold.add_argument("--seed", type=int, default=1, help="seed of the trial's randomised start and physics")
+    sim_fold.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
+    sim_fold.add_argument("--out", default="out/sim-fold", help="folder for the pictures (default: out/sim-fold)")
+    sim_fold.set_defaults(run=_sim_fold)
+
+    # listed for --help; main() passes `defnet demo ...` on to defnet_ros.demo, whose flags they are
+    verbs.add_parser("demo", help="the main job (make demo): fold a goal through the whole ROS graph; "
+                     "flags: defnet demo --help")
 
     generate = verbs.add_parser("generate", help="generate training episodes in the simulator (HDF5 shards)")
     generate.add_argument("--out", required=True, help="folder of the shards (a rerun resumes: complete shards are kept)")
@@ -300,6 +289,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["demo"]:
+        return _ros_module("defnet_ros.demo", argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)

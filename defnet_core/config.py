@@ -20,34 +20,26 @@ class ConfigError(ValueError):
     """A config file or value is invalid; the message names the file, the field and the value."""
 
 
-def config_dir() -> Path:
-    """The folder of the shipped YAML files.
-
-    ``DEFNET_CONFIG_DIR`` wins; then the source tree's ``config/`` (a checkout); then the installed
-    copy under ``<prefix>/share/defnet_ros/config`` (what ``pip install .`` lays out).
-    """
-    env = os.environ.get("DEFNET_CONFIG_DIR")
+def _shipped(env_var: str, *parts: str) -> Path:
+    """A folder the repository ships: ``env_var`` wins; then the source tree's (a checkout); then the
+    installed copy under ``<prefix>/share/defnet_ros`` (what ``pip install .`` lays out)."""
+    env = os.environ.get(env_var)
     if env:
         return Path(env)
-    source = Path(__file__).resolve().parent.parent / "config"
+    source = Path(__file__).resolve().parent.parent.joinpath(*parts)
     if source.is_dir():
         return source
-    return Path(sys.prefix) / "share" / "defnet_ros" / "config"
+    return Path(sys.prefix).joinpath("share", "defnet_ros", *parts)
+
+
+def config_dir() -> Path:
+    """The folder of the shipped YAML files (``DEFNET_CONFIG_DIR``, ``config/``: see :func:`_shipped`)."""
+    return _shipped("DEFNET_CONFIG_DIR", "config")
 
 
 def default_model_dir() -> Path:
-    """The shipped default model (models/default, README "Default model").
-
-    ``DEFNET_MODEL_DIR`` wins; then the source tree's ``models/default``; then the installed copy
-    under ``<prefix>/share/defnet_ros/models/default``.
-    """
-    env = os.environ.get("DEFNET_MODEL_DIR")
-    if env:
-        return Path(env)
-    source = Path(__file__).resolve().parent.parent / "models" / "default"
-    if source.is_dir():
-        return source
-    return Path(sys.prefix) / "share" / "defnet_ros" / "models" / "default"
+    """The shipped default model (``DEFNET_MODEL_DIR``, ``models/default``: see :func:`_shipped`)."""
+    return _shipped("DEFNET_MODEL_DIR", "models", "default")
 
 
 def resolve_config_path(name_or_path: str | os.PathLike) -> Path:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import cv2
 
+from defnet_core.config import load_yaml
 from defnet_core.metrics import mean_particle_distance_mm
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import image_to_numpy
@@ -47,7 +48,7 @@ def run_demo(model_dir, goal_name: str = "diagonal_triangle", goals_file="goals.
     params = [f"sim_cloth:seed:={seed}", "sim_cloth:publish_color:=false", *params]
     if max_steps is not None:
         params.append(f"iim_coordinator:max_steps:={max_steps}")
-    steps_allowed = max_steps if max_steps is not None else 8
+    steps_allowed = max_steps or load_yaml("nodes.yaml")["iim_coordinator"]["ros__parameters"]["max_steps"]
 
     started = time.monotonic()
     graph = SimGraph(model_dir, out / "graph.log", sim_config.cloth.vertices_x, params=params)

@@ -313,7 +313,8 @@ class IimCoordinator(Node):
                 if first_plan is not None and info.steps_remaining > first_plan:
                     raise FoldAborted("plan_grew", f"{info.steps_remaining} step(s) planned after {steps} action(s), "
                                                    f"{first_plan} at the start")
-                first_plan = info.steps_remaining if first_plan is None else first_plan
+                if first_plan is None:
+                    first_plan = info.steps_remaining
                 if len(points) != 2:
                     raise FoldAborted("no_action", "fam_proposer proposed no action (its log says why)")
                 length_px = float(np.linalg.norm(points[1, :2] - points[0, :2])) / self.workspace.metres_per_pixel

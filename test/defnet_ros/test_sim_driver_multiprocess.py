@@ -29,6 +29,7 @@ from trajectory_msgs.msg import JointTrajectory
 from defnet_core.config import resolve_config_path
 from defnet_core.robot import RobotConfig
 from defnet_ros.conversions import points_to_pose_array
+from defnet_ros.sim_graph import graph_environment
 from defnet_ros.ur5_driver import REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, TRAJECTORY_TOPIC, parse_result
 from sim_bridge.ros_node import PARTICLES_TOPIC, cloud_to_particles
 
@@ -45,9 +46,7 @@ class Graph:
 
     def __init__(self, tmp: Path):
         self.domain_id = 10 + os.getpid() % 90
-        self.env = {**os.environ, "ROS_DOMAIN_ID": str(self.domain_id), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-                    "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"),
-                    "PYTHONPATH": os.pathsep.join(filter(None, [str(REPO), os.environ.get("PYTHONPATH")]))}
+        self.env = graph_environment(self.domain_id)
         self.logs = tmp
         self.processes: dict[str, subprocess.Popen] = {}
         params = str(resolve_config_path("nodes.yaml"))
