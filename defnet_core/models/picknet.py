@@ -4,9 +4,13 @@ FabricFlowNet's single-arm pick network (REFERENCE.md, "FabricFlowNet"): a conv 
 strides 2, 2, 2, 1, ReLU, no padding), a head (3x3 conv, ReLU, x2 bilinear upsample, 3x3 conv) and a
 bilinear resize to a ``grid_size`` x ``grid_size`` logit map (20x20 by default: one cell = 10 px of a
 200 px image). We keep the coarse grid rather than a full-resolution map: the target is smooth at
-that scale, the net stays small (~100 k parameters) and fast, and the snap to the nearest cloth
-pixel restores pixel precision. Trained with BCE-with-logits against a Gaussian (sigma 2 cells)
-centred on the cell of the true pick.
+that scale and the net stays small (~100 k parameters) and fast. Trained with BCE-with-logits
+against a Gaussian (sigma 2 cells) centred on the cell of the true pick. The pick is read back with
+sub-cell precision, as heatmap keypoint detectors do (a local soft-argmax): the centroid of the
+probabilities within ``peak_window_cells`` of the argmax cell, then snapped to the nearest cloth
+pixel. ``peak_window_cells: 0`` reads the argmax cell's centre alone; on the default model's
+held-out picks the centroid over +-2 cells (one target sigma) brought the share within 10 px from
+79.1 % to 84.5 % with the same weights (BENCHMARKS.md).
 
 The flow input is in pixels (flownet.py's convention) and divided by ``flow_scale_px`` so the
 trunk sees values of order one.
@@ -40,6 +44,7 @@ class PickNetConfig:
     channels: int = 32
     target_sigma_cells: float = 2.0
     flow_scale_px: float = 20.0
+    peak_window_cells: int = 2  # the pick is the probability centroid within this many cells of the peak
 
     def __post_init__(self):
         require(isinstance(self.image_size, int) and self.image_size >= 16,
@@ -53,6 +58,8 @@ class PickNetConfig:
                 f"target_sigma_cells must be finite and > 0, got {self.target_sigma_cells!r}")
         require(math.isfinite(self.flow_scale_px) and self.flow_scale_px > 0,
                 f"flow_scale_px must be finite and > 0, got {self.flow_scale_px!r}")
+        require(isinstance(self.peak_window_cells, int) and 0 <= self.peak_window_cells < self.grid_size,
+                f"peak_window_cells must be an int in [0, grid_size {self.grid_size}), got {self.peak_window_cells!r}")
 
     @property
     def cell_px(self) -> int:
@@ -106,13 +113,24 @@ def pick_loss(logits: torch.Tensor, pick_uv: torch.Tensor, config: PickNetConfig
 
 
 def pick_from_logits(logits: torch.Tensor, config: PickNetConfig) -> torch.Tensor:
-    """(B, 1, G, G) or (B, G, G) logits -> (B, 2) pick pixels (u, v) at the centre of the argmax cell."""
-    flat = logits.reshape(logits.shape[0], -1)
-    index = flat.argmax(dim=1)
-    g = config.grid_size
+    """(B, 1, G, G) or (B, G, G) logits -> (B, 2) pick pixels (u, v): the centroid of the cell
+    probabilities within ``config.peak_window_cells`` cells of the argmax cell (its centre when 0)."""
+    g, w = config.grid_size, config.peak_window_cells
+    logits = logits.reshape(logits.shape[0], g, g).float()
+    index = logits.reshape(len(logits), -1).argmax(dim=1)
     row, col = index // g, index % g
+    # weights sigmoid(l) / sigmoid(peak), from log-sigmoids: the peak weighs 1, nothing underflows to 0/0;
+    # cells beyond the border are zero padding and weigh nothing
+    log_p = F.pad(F.logsigmoid(logits), (w, w, w, w), value=-math.inf)
+    offsets = torch.arange(2 * w + 1, device=logits.device)
+    rows, cols = row[:, None, None] + offsets[None, :, None], col[:, None, None] + offsets[None, None, :]
+    window = log_p[torch.arange(len(logits), device=logits.device)[:, None, None], rows, cols]
+    weights = torch.exp(window - window.amax(dim=(1, 2), keepdim=True))
+    total = weights.sum(dim=(1, 2))
+    cell_v = (weights * (rows - w)).sum(dim=(1, 2)) / total
+    cell_u = (weights * (cols - w)).sum(dim=(1, 2)) / total
     # pixel centres are at integers, so cell c spans [c * cell_px - 0.5, (c + 1) * cell_px - 0.5]
-    return (torch.stack([col, row], dim=1).float() + 0.5) * config.cell_px - 0.5
+    return (torch.stack([cell_u, cell_v], dim=1) + 0.5) * config.cell_px - 0.5
 
 
 @dataclass(frozen=True)
@@ -126,8 +144,8 @@ class PickPlace:
 def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, config: PickNetConfig | None = None) -> PickPlace:
     """One action from a flow field and PickNet's logits (FabricFlowNet's get_action, single arm).
 
-    flow: (2, H, W) pixels; logits: (G, G) or (1, G, G); cloth_mask: (H, W) bool. Pick = centre of the
-    argmax cell, snapped to the nearest cloth pixel; place = pick + the flow at the flow pixel nearest
+    flow: (2, H, W) pixels; logits: (G, G) or (1, G, G); cloth_mask: (H, W) bool. Pick = the heatmap's
+    peak (pick_from_logits), snapped to the nearest cloth pixel; place = pick + the flow at the flow pixel nearest
     to the pick with a non-zero vector, clipped to the image. numpy arrays or tensors.
     PickNet learns on ground-truth flow, which is zero off the cloth: mask FlowNet's dense prediction
     with the current cloth mask before both PickNet and this function, as FabricFlowNet does.

@@ -102,3 +102,26 @@ def test_logits_of_the_wrong_grid_are_refused():
     flow, mask = _translation_field()
     with pytest.raises(ValueError, match=r"logits \(10, 10\)"):
         pick_and_place_from_flow(flow, np.zeros((10, 10)), mask, min_action_px=10.0, config=PickNetConfig())
+
+
+def test_the_pick_is_the_probability_centroid_around_the_peak():
+    config = PickNetConfig()  # 10 px cells, peak window +-2 cells
+    logits = torch.full((3, 1, 20, 20), -50.0)  # sigmoid(-50): nothing
+    logits[0, 0, 12, 5] = logits[0, 0, 12, 6] = 0.0  # two equal cells: halfway, u = (5.5 + 0.5) * 10 - 0.5
+    logits[1, 0, 12, 5], logits[1, 0, 13, 5] = 0.0, np.log(1 / 3)  # weights 1/2 and 1/4 (sigmoid 1/2 and 1/4)
+    logits[2, 0, 0, 0] = 5.0  # the corner cell: the window's cells beyond the border weigh nothing
+    picks = pick_from_logits(logits, config).numpy()
+    np.testing.assert_allclose(picks[0], [59.5, 124.5], atol=1e-4)
+    np.testing.assert_allclose(picks[1], [54.5, (12 + 1 / 3 + 0.5) * 10 - 0.5], atol=1e-4)  # v: 12 + (1/4) / (3/4)
+    np.testing.assert_allclose(picks[2], [4.5, 4.5], atol=1e-4)
+    # a window of 0 cells reads the argmax cell's centre (the first of two equal cells)
+    np.testing.assert_allclose(pick_from_logits(logits, PickNetConfig(peak_window_cells=0)).numpy()[:2],
+                               [[54.5, 124.5], [54.5, 124.5]])
+    # cells beyond the window do not pull the pick
+    logits[0, 0, 12, 9] = 0.0
+    np.testing.assert_allclose(pick_from_logits(logits, config).numpy()[0], [59.5, 124.5], atol=1e-4)
+
+
+def test_a_peak_window_of_the_grid_or_more_is_refused():
+    with pytest.raises(ValueError, match=r"peak_window_cells must be an int in \[0, grid_size 20\), got 20"):
+        PickNetConfig(peak_window_cells=20)
