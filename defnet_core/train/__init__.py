@@ -19,8 +19,8 @@ from defnet_core.train.picknet import PickNetPart
 from defnet_core.train.vae import VAEPart
 
 PART_CLASSES: dict[str, type[Part]] = {"vae": VAEPart, "flownet": FlowNetPart, "picknet": PickNetPart, "apm": APMPart}
-# the order of `defnet train all`: the APM needs the VAE; the roadmap is built before it, as the
-# baseline uses both
+# the order of `defnet train all`: FlowNet (decoded goals) and the APM need the VAE; the roadmap is
+# built before the APM, as the baseline uses both
 ALL_STEPS = ("vae", "flownet", "picknet", "lsr", "apm")
 
 

@@ -114,17 +114,22 @@ class VAETrainConfig(TrainConfig):
 @dataclass(frozen=True)
 class FlowNetTrainConfig(TrainConfig):
     """The FAM's FlowNet on action pairs, masked end-point error, rotation/shift augmentation
-    (FabricFlowNet: 300 epochs, Adam 1e-3, weight decay 1e-4, p = 0.9, +-5 deg, +-5 px)."""
+    (FabricFlowNet: 300 epochs, Adam 1e-3, weight decay 1e-4, p = 0.9, +-5 deg, +-5 px).
+    ``decoded_goal_probability``: the share of training goals replaced by the model folder's VAE
+    reconstruction of them (train/flownet.py); 0, FabricFlowNet's, needs no VAE."""
 
     epochs: int = 300
     weight_decay: float = 1e-4
     model: FlowNetConfig = field(default_factory=FlowNetConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
+    decoded_goal_probability: float = 0.0
 
     def __post_init__(self):
         super().__post_init__()
         require(isinstance(self.model, FlowNetConfig), f"model must be a mapping of FlowNet fields, got {self.model!r}")
         require(isinstance(self.augment, AugmentConfig), f"augment must be a mapping, got {self.augment!r}")
+        require(isinstance(self.decoded_goal_probability, (int, float)) and 0 <= self.decoded_goal_probability <= 1,
+                f"decoded_goal_probability must be a number in [0, 1], got {self.decoded_goal_probability!r}")
 
 
 @dataclass(frozen=True)

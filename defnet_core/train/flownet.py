@@ -1,12 +1,28 @@
 """Training the FAM's FlowNet (REFERENCE.md, "FabricFlowNet"): action pairs only, input (current,
 sub-goal) = (observation before, observation after), target the ground-truth flow, masked end-point
-error, rotation / shift augmentation of images and flow together (training split only)."""
+error, rotation / shift augmentation of images and flow together (training split only).
+
+Decoded goals: in the policy every sub-goal but the last is a roadmap node decoded by the VAE
+(policy.py), a smoothed 64 px image, never an observation. FlowNet trained on observed goals alone
+misreads them: on the first default model's held-out pairs its end-point error went from 2.85 px
+with the observed goal to 4.44 px with the goal's VAE reconstruction, and the place at the recorded
+pick from 13.7 to 24.6 px off (38 px for folds longer than 100 px), so DeFNet's intermediate folds
+fell short (RESULTS.md). With ``decoded_goal_probability`` p, each training goal is replaced by
+its VAE reconstruction (encoder mean, decoded at the observation's size) with probability p, after
+the geometric augmentation, so FlowNet learns both kinds of goal; the validation split replaces every
+second goal, so the selected checkpoint is the one best at both. The VAE is the model folder's, so
+FlowNet is trained after it, and its checkpoint names that VAE (fingerprint).
+"""
 
 from __future__ import annotations
 
+import torch
+
 from defnet_core.data.datasets import FlowDataset
+from defnet_core.models.checkpoint import CheckpointError
 from defnet_core.models.flownet import masked_epe_loss
 from defnet_core.train.config import FlowNetTrainConfig
+from defnet_core.train.encode import load_vae, vae_fingerprint
 from defnet_core.train.loop import Part
 from defnet_core.train.model_dir import TrainingError
 
@@ -21,11 +37,40 @@ def check_image_size(part: str, model_size: int, data_size: int) -> None:
 class FlowNetPart(Part):
     name = "flownet"
     config: FlowNetTrainConfig
+    vae = None  # the model folder's VAE when goals are decoded
 
     def datasets(self, train, val, model_dir, device):
         check_image_size(self.name, self.config.model.image_size, train.workspace.image_size_px)
+        if self.config.decoded_goal_probability > 0:
+            try:
+                self.vae = load_vae(model_dir, device).eval().requires_grad_(False)
+            except CheckpointError as exc:
+                raise TrainingError(f"flownet: decoded_goal_probability {self.config.decoded_goal_probability} trains on "
+                                    f"the folder's VAE reconstructions, but {exc}; train the vae first, or set "
+                                    f"flownet.decoded_goal_probability: 0") from exc
         return (FlowDataset(train, augment_config=self.config.augment, seed=self.config.seed),
                 FlowDataset(val, augment_config=None))
 
+    def fingerprint(self, data, model_dir):
+        return f"{data}+{vae_fingerprint(model_dir)}" if self.vae is not None else data
+
     def batch_loss(self, model, batch, training):
-        return masked_epe_loss(model(batch["input"]), batch["flow"], batch["mask"]), {}
+        inputs = batch["input"]
+        if self.vae is not None:
+            inputs = self.with_decoded_goals(inputs, training)
+        return masked_epe_loss(model(inputs), batch["flow"], batch["mask"]), {}
+
+    @torch.no_grad()
+    def with_decoded_goals(self, inputs: torch.Tensor, training: bool) -> torch.Tensor:
+        """``inputs`` (B, 2, S, S) with the goal channel of the chosen rows through the VAE: a draw of
+        probability p per row in training (torch's generator, which the loop seeds), every second row in validation."""
+        rows = torch.arange(len(inputs), device=inputs.device)
+        chosen = (torch.rand(len(inputs), device=inputs.device) < self.config.decoded_goal_probability if training
+                  else rows % 2 == 1)
+        if not chosen.any():
+            return inputs
+        goals = inputs[chosen, 1]
+        decoded = self.vae.decode_to_height_maps(self.vae.encode(goals)[0], goals.shape[-1])
+        inputs = inputs.clone()
+        inputs[chosen, 1] = decoded.to(inputs.dtype)
+        return inputs

@@ -1,7 +1,10 @@
 """Held-out quality of a trained model folder (issue 3, item 11), on the folder's validation split.
 
 - FlowNet: mean end-point error in pixels on the cloth pixels (the masked EPE of the loss, per
-  action pair, averaged over the validation action pairs), no augmentation.
+  action pair, averaged over the validation action pairs), no augmentation; and the place FlowNet
+  gives at the recorded pick (pick + flow there) against the recorded place, mean pixels. Both also
+  with the goal replaced by its VAE reconstruction (``_decoded_goal``): the policy's intermediate
+  sub-goals are decoded images (policy.py, train/flownet.py).
 - PickNet: on the ground-truth flow, the pick as the policy takes it (argmax cell snapped to the
   nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
   mean and median distance in pixels and the share within 10 px.
@@ -91,6 +94,23 @@ def flow_epe_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, batch
     return total / count
 
 
+@torch.no_grad()
+def place_error_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px, batch_size: int = 32) -> float:
+    """Mean distance (px) between pick + the predicted flow at the pick's pixel and the recorded place,
+    ``actions_px`` (N, 4) pick u, v, place u, v of the dataset's samples in order."""
+    actions_px = np.asarray(actions_px, dtype=np.float64)
+    errors = []
+    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
+        flow = predict(batch).double().numpy()
+        for sample in flow:
+            pick, place = actions_px[len(errors), :2], actions_px[len(errors), 2:]
+            u, v = np.clip(np.rint(pick).astype(int), 0, np.array(sample.shape[:0:-1]) - 1)
+            errors.append(float(np.linalg.norm(pick + sample[:, v, u] - place)))
+    if len(errors) != len(actions_px):
+        raise ValueError(f"{len(actions_px)} actions for {len(errors)} samples")
+    return float(np.mean(errors))
+
+
 def pick_error_summary(pred_uv, true_uv, within_px: float = PICK_WITHIN_PX) -> dict:
     """Mean and median pixel distance between predicted and true picks, and the share within ``within_px``."""
     pred_uv, true_uv = np.asarray(pred_uv, dtype=np.float64), np.asarray(true_uv, dtype=np.float64)
@@ -174,12 +194,22 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                         "val_episodes": int(len(np.unique(val.episode))), "val_transitions": len(val),
                         "val_action_pairs": len(val_actions)},
                "mask_threshold_m": mask_threshold_m}
-    figures["flownet_epe_px"] = flow_epe_px(lambda batch: flownet(batch["input"].to(torch_device)).cpu(),
-                                            FlowDataset(val, augment_config=None), batch_size)
-    picks_dataset = PickDataset(val, augment_config=None)
-    true_picks = read_column(val_actions, "action_px")[:, :2]
-    figures.update(pick_error_summary(predicted_picks(picknet, picks_dataset,
-                                                      read_column(val_actions, "mask_before"), batch_size), true_picks))
+
+    @torch.no_grad()
+    def with_decoded_goal(inputs: torch.Tensor) -> torch.Tensor:
+        goal = vae.decode_to_height_maps(vae.encode(inputs[:, 1])[0], data_size)
+        return torch.stack([inputs[:, 0], goal], dim=1)
+
+    flows = FlowDataset(val, augment_config=None)
+    actions_px = read_column(val_actions, "action_px")
+    for suffix, goals in (("", lambda inputs: inputs), ("_decoded_goal", with_decoded_goal)):
+        def predict(batch, goals=goals):
+            return flownet(goals(batch["input"].to(torch_device))).cpu()
+
+        figures[f"flownet_epe_px{suffix}"] = flow_epe_px(predict, flows, batch_size)
+        figures[f"place_error_px_mean{suffix}"] = place_error_px(predict, flows, actions_px, batch_size)
+    picks = predicted_picks(picknet, PickDataset(val, augment_config=None), read_column(val_actions, "mask_before"), batch_size)
+    figures.update(pick_error_summary(picks, actions_px[:, :2]))
 
     @torch.no_grad()
     def encode(heights: np.ndarray) -> np.ndarray:

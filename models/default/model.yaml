@@ -1,10 +1,10 @@
 split: {val_fraction: 0.1, seed: 0}
 flownet:
   file: flownet.pt
-  command: defnet train flownet --data /work/data/sim_v1 --out /work/data/default_model
-  trained_utc: '2026-12-14T05:34:51+00:00'
-  data: {folder: /work/data/sim_v1, fingerprint: 'sha256:0f1b0dc81742024d', transitions: 4213, episodes: 864, train_episodes: 777,
-    val_episodes: 87, train_samples: 1884, val_samples: 220}
+  command: defnet train flownet --data /work/data/sim_v1 --out /work/data/model_v2
+  trained_utc: '2026-12-14T07:58:00+00:00'
+  data: {folder: /work/data/sim_v1, fingerprint: 'sha256:0f1b0dc81742024d+vae-sha256:d04a2757e109bc48', transitions: 4213,
+    episodes: 864, train_episodes: 777, val_episodes: 87, train_samples: 1884, val_samples: 220}
   config:
     epochs: 30
     batch_size: 32
@@ -20,13 +20,14 @@ flownet:
       batch_norm: true
       max_height_m: 0.05
     augment: {probability: 0.9, max_rotation_deg: 5.0, max_shift_px: 5.0}
+    decoded_goal_probability: 0.5
   epochs: 30
   best_epoch: 26
-  wall_time_s: 1201.08
-  wall_time_per_epoch_s: 40.036
+  wall_time_s: 1392.87
+  wall_time_per_epoch_s: 46.429
   device: cpu
   processes: 1
-  validation: {loss: 2.8509948036887427}
+  validation: {loss: 3.3533308722756128}
 vae:
   file: vae.pt
   command: defnet train vae --data /work/data/sim_v1 --out /work/data/default_model

@@ -15,6 +15,7 @@ def test_the_shipped_file_gives_every_section():
     flownet = load_part_config("flownet")
     assert (flownet.lr, flownet.weight_decay, flownet.model.image_size) == (1e-3, 1e-4, 200)  # FabricFlowNet
     assert flownet.augment.probability == 0.9
+    assert flownet.decoded_goal_probability == 0.5 and FlowNetTrainConfig().decoded_goal_probability == 0.0
     assert load_part_config("picknet").lr == 1e-4
     assert load_part_config("apm").model.latent_dim == vae.model.latent_dim
     assert load_part_config("lsr").roadmap.c_max == 80
@@ -29,6 +30,11 @@ def test_a_user_file_merges_over_the_shipped_one_and_flags_win(tmp_path):
     assert config.model.widths == (2, 4, 4, 4, 4) and config.model.image_size == 200  # merged key by key
     assert config.augment.probability == 0.5 and config.augment.max_shift_px == 5.0
     assert load_part_config("vae", user).epochs == load_part_config("vae").epochs  # other sections untouched
+
+
+def test_a_decoded_goal_probability_outside_0_1_is_named():
+    with pytest.raises(ConfigError, match=r"decoded_goal_probability must be a number in \[0, 1\], got 1\.5"):
+        FlowNetTrainConfig(decoded_goal_probability=1.5)
 
 
 def test_unknown_keys_and_sections_are_named(tmp_path):

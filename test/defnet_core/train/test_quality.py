@@ -9,7 +9,7 @@ from defnet_core.data.shards import ShardReader
 from defnet_core.lsr import LSRConfig, build_roadmap
 from defnet_core.train.model_dir import load_index
 from defnet_core.train.quality import (EpisodeStates, episode_states, flow_epe_px, held_out_quality, pick_error_summary,
-                                       plan_quality)
+                                       place_error_px, plan_quality)
 
 THRESHOLD = 0.0055
 
@@ -24,6 +24,17 @@ def test_a_perfect_flow_has_zero_end_point_error_and_a_3_4_offset_five(validatio
     assert flow_epe_px(lambda batch: batch["flow"], dataset, batch_size=3) == 0.0
     offset = torch.tensor([3.0, 4.0])[None, :, None, None]
     assert flow_epe_px(lambda batch: batch["flow"] + offset * batch["mask"][:, None], dataset) == pytest.approx(5.0)
+
+
+def test_place_error_is_pick_plus_the_flow_at_the_pick_against_the_recorded_place():
+    dataset = [{"input": torch.zeros(2, 20, 20)} for _ in range(3)]
+    flow = torch.zeros(2, 20, 20)
+    flow[:, 5, 4] = torch.tensor([3.0, 4.0])  # at pixel (u 4, v 5) only
+    actions = [[4.2, 4.8, 7.2, 8.8],  # pick rounds to (4, 5): place (7.2, 8.8), right
+               [4.0, 5.0, 7.0, 14.0],  # recorded place 5 px further in v than the flow says
+               [30.0, 30.0, 30.0, 30.0]]  # outside the 20 px image: read at the corner pixel, flow 0
+    assert place_error_px(lambda batch: flow.expand(len(batch["input"]), -1, -1, -1), dataset, actions,
+                          batch_size=2) == pytest.approx(5 / 3)
 
 
 def test_pick_error_summary_by_hand():
@@ -85,7 +96,8 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert figures["data"]["val_episodes"] == len(np.unique(validation.episode))
     assert figures["data"]["val_action_pairs"] == len(validation.actions_only()) == 8
     assert figures["mask_threshold_m"] == THRESHOLD  # config/camera.yaml: 5 sigma + half a quantisation step
-    assert figures["flownet_epe_px"] > 0
+    assert figures["flownet_epe_px"] > 0 and figures["flownet_epe_px_decoded_goal"] > 0
+    assert figures["place_error_px_mean"] >= 0 and figures["place_error_px_mean_decoded_goal"] >= 0
     assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
     assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
     assert 0 <= figures["plan_length_right"] <= 1

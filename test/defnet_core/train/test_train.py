@@ -98,11 +98,11 @@ def test_the_best_validation_epoch_is_the_kept_checkpoint(trained_folder):
         assert extra["validation"]["loss"] == pytest.approx(float(rows[best]["val_loss"]))
 
 
-def test_validation_split_never_shares_an_episode_with_training(tiny_data):
+def test_validation_split_never_shares_an_episode_with_training(tiny_data, trained_folder):
     train, val = split_by_episode(load_index(tiny_data), 0.3, 0)
     for part_class, section in ((VAEPart, "vae"), (FlowNetPart, "flownet"), (PickNetPart, "picknet")):
         part = part_class(load_part_config(section))
-        train_set, val_set = part.datasets(train, val, None, torch.device("cpu"))
+        train_set, val_set = part.datasets(train, val, trained_folder, torch.device("cpu"))  # FlowNet: its VAE
         train_episodes, val_episodes = set(train_set.index.episode), set(val_set.index.episode)
         assert train_episodes and val_episodes
         assert not train_episodes & val_episodes
@@ -152,7 +152,7 @@ def test_resume_refuses_other_data(scratch_folder, tiny_data, tiny_config, tmp_p
         (fewer / shard.name).write_bytes(shard.read_bytes())
     (fewer / "shard_00001.h5").unlink()
     (fewer / "shard_00002.h5").write_bytes((tiny_data / "shard_00001.h5").read_bytes())  # same data, other name
-    with pytest.raises(TrainingError, match=r"cannot resume: trained on data sha256:\w+, .* now give sha256:"):
+    with pytest.raises(TrainingError, match=r"cannot resume: trained on data sha256:\w+\+vae-sha256:\w+, .* now give sha256:"):
         train_part("flownet", fewer, scratch_folder, tiny_config, {"epochs": 3}, resume=True, progress=False)
 
 
@@ -164,6 +164,41 @@ def test_resume_without_a_last_checkpoint_says_so(tiny_data, tiny_config, tmp_pa
 def test_a_different_split_in_the_same_folder_is_refused(scratch_folder, tiny_data, tiny_config):
     with pytest.raises(TrainingError, match=r"model\.yaml: its parts were trained with split .*0\.3.*asks for .*0\.5"):
         train_part("picknet", tiny_data, scratch_folder, tiny_config, val_fraction=0.5, progress=False)
+
+
+# --- FlowNet on decoded goals -----------------------------------------------------------------------
+
+def flow_batch(tiny_data, size=4):
+    from torch.utils.data import DataLoader
+
+    from defnet_core.data.datasets import FlowDataset
+
+    return next(iter(DataLoader(FlowDataset(load_index(tiny_data), augment_config=None), batch_size=size)))
+
+
+def test_flownet_sees_the_vaes_reconstruction_of_the_chosen_goals(trained_folder, tiny_data):
+    inputs = flow_batch(tiny_data)["input"]
+    vae = load_vae(trained_folder)
+    with torch.no_grad():
+        decoded = vae.decode_to_height_maps(vae.encode(inputs[:, 1])[0], 200)
+    part = FlowNetPart(load_part_config("flownet", overrides={"decoded_goal_probability": 1.0}))
+    part.vae = vae
+    trained_on = part.with_decoded_goals(inputs, training=True)  # p = 1: every goal
+    torch.testing.assert_close(trained_on[:, 0], inputs[:, 0])  # the current observation is left as it is
+    torch.testing.assert_close(trained_on[:, 1], decoded)
+    assert not torch.allclose(decoded, inputs[:, 1])
+    validated_on = part.with_decoded_goals(inputs, training=False)  # every second goal
+    torch.testing.assert_close(validated_on[[0, 2], 1], inputs[[0, 2], 1])
+    torch.testing.assert_close(validated_on[[1, 3], 1], decoded[[1, 3]])
+    torch.testing.assert_close(inputs, flow_batch(tiny_data)["input"])  # the batch itself is not changed
+
+
+def test_flownet_on_decoded_goals_names_the_vae_it_learnt_from(trained_folder):
+    # config/train.yaml decodes half the goals: the checkpoint's data names the VAE as well as the shards
+    assert card(trained_folder)["flownet"]["data"]["fingerprint"].endswith(
+        card(trained_folder)["apm"]["data"]["fingerprint"].split("+")[1])
+    assert FlowNetPart(load_part_config("flownet", overrides={"decoded_goal_probability": 0.0})).fingerprint(
+        "sha256:data", trained_folder) == "sha256:data"
 
 
 # --- bad input --------------------------------------------------------------------------------------
@@ -200,7 +235,13 @@ def test_the_apm_needs_a_trained_vae(tiny_data, tiny_config, tmp_path):
         train_part("apm", tiny_data, tmp_path, tiny_config, progress=False)
 
 
-def test_a_nan_loss_stops_training_naming_step_and_batch(tiny_data, tiny_config, tmp_path, monkeypatch):
+def test_flownet_with_decoded_goals_needs_a_trained_vae(tiny_data, tiny_config, tmp_path):
+    with pytest.raises(TrainingError, match=r"flownet: decoded_goal_probability 0\.5 trains on the folder's VAE "
+                                            r"reconstructions, but .*vae\.pt: checkpoint not found; train the vae first"):
+        train_part("flownet", tiny_data, tmp_path, tiny_config, progress=False)
+
+
+def test_a_nan_loss_stops_training_naming_step_and_batch(tiny_data, tiny_config, scratch_folder, monkeypatch):
     import defnet_core.train.flownet as flownet_training
 
     calls = []
@@ -214,7 +255,7 @@ def test_a_nan_loss_stops_training_naming_step_and_batch(tiny_data, tiny_config,
     monkeypatch.setattr(flownet_training, "masked_epe_loss", loss_turning_nan)
     # 7 training action pairs in batches of 2: 4 batches; the third loss (step 2, batch 2) is NaN
     with pytest.raises(NonFiniteLossError, match=r"flownet training loss \(epoch 1\) is nan at step 2, batch 2"):
-        train_part("flownet", tiny_data, tmp_path, tiny_config, {"batch_size": 2}, progress=False)
+        train_part("flownet", tiny_data, scratch_folder, tiny_config, {"batch_size": 2}, progress=False)
 
 
 def test_missing_or_empty_data_folder_is_named(tiny_config, tmp_path):
