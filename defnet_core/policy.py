@@ -34,10 +34,11 @@ from defnet_core.models.picknet import pick_and_place_from_flow
 from defnet_core.perception import HeightMapObservation, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
 
-# Why an episode ended: the IIM's three conditions, a roadmap without a path between start and goal,
-# an action the environment refused, or (methods that precompute their actions) the sequence done.
-STOP_REASONS = ("plan_empty", "action_too_short", "max_steps", "plan_grew", "no_path", "action_rejected",
-                "sequence_done")
+# Why an episode ended: the IIM's stops (its three conditions and our plan_grew, see run_iim: the
+# episode ran to its end), a roadmap without a path between start and goal, an action the
+# environment refused, or (methods that precompute their actions) the sequence done.
+IIM_STOPS = ("plan_empty", "action_too_short", "max_steps", "plan_grew")
+STOP_REASONS = IIM_STOPS + ("no_path", "action_rejected", "sequence_done")
 
 
 class PolicyInputError(ValueError):
@@ -373,6 +374,14 @@ def nearest_cloth_pixel(uv, cloth_mask: np.ndarray) -> np.ndarray:
 Proposer = Callable[[HeightMapObservation, PlanResult], Action]
 
 
+def plan_grew(first_steps: int | None, steps: int, actions: int) -> str | None:
+    """The detail of run_iim's ``plan_grew`` stop when a replan of ``steps`` after ``actions`` actions
+    is longer than the episode's first plan of ``first_steps`` (None: it is the first plan), else None."""
+    if first_steps is None or steps <= first_steps:
+        return None
+    return f"{steps} step(s) planned after {actions} action(s), {first_steps} at the start"
+
+
 def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None = None, seed: int | None = None,
             propose: Proposer | None = None) -> Episode:
     """The IIM loop (paper, Sec. "Iterative interactive module"): plan from the current observation,
@@ -401,13 +410,12 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
             plan = policy.plan(observation, goal)
         except NoPathError as exc:
             return episode.stop("no_path", str(exc))
-        first = episode.plans[0] if episode.plans else None
+        grew = plan_grew(len(episode.plans[0]) if episode.plans else None, len(plan), len(episode.actions))
         episode.plans.append(plan)
         if plan.is_empty:
             return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
-        if first is not None and len(plan) > len(first):
-            return episode.stop("plan_grew", f"{len(plan)} step(s) planned after {len(episode.actions)} action(s), "
-                                             f"{len(first)} at the start")
+        if grew:
+            return episode.stop("plan_grew", grew)
         action = propose(observation, plan)
         if action.too_short:
             return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")

@@ -59,6 +59,7 @@ from std_srvs.srv import Trigger
 
 from defnet_core.metrics import mask_iou
 from defnet_core.perception import KinectConfig
+from defnet_core.policy import IIM_STOPS, plan_grew
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
                                     pose_array_to_points)
@@ -70,8 +71,6 @@ from defnet_ros.params import declare
 from defnet_ros.ur5_driver import DRIVER_NODE, REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
 
 BUFFER_SIZE = 20  # messages of each input kept by stamp: a few seconds of camera frames
-# Why a fold ended: the IIM's own stops (success) and the failures.
-IIM_STOPS = ("plan_empty", "action_too_short", "max_steps", "plan_grew")
 
 
 class FoldAborted(Exception):
@@ -91,6 +90,7 @@ class FoldReport:
 
     @property
     def success(self) -> bool:
+        """The fold ended on one of the IIM's own stops (it ran to its end), not on a failure."""
         return self.reason in IIM_STOPS
 
     @property
@@ -310,9 +310,9 @@ class IimCoordinator(Node):
                     raise FoldAborted("plan_empty", info.message)
                 if not info.ok:
                     raise FoldAborted(info.outcome, f"fpm_planner: {info.message}")
-                if first_plan is not None and info.steps_remaining > first_plan:
-                    raise FoldAborted("plan_grew", f"{info.steps_remaining} step(s) planned after {steps} action(s), "
-                                                   f"{first_plan} at the start")
+                grew = plan_grew(first_plan, info.steps_remaining, steps)
+                if grew:
+                    raise FoldAborted("plan_grew", grew)
                 if first_plan is None:
                     first_plan = info.steps_remaining
                 if len(points) != 2:

@@ -166,6 +166,11 @@ class ResNetVAE(nn.Module):
             x = F.interpolate(x, size=(size, size), mode="bilinear", align_corners=False)
         return x[:, 0] * self.config.max_height_m
 
+    def round_trip(self, height_maps: torch.Tensor) -> torch.Tensor:
+        """(B, S, S) height maps -> their reconstructions at the same size (encoder mean, decoded):
+        what a decoded sub-goal of those states looks like to the FAM."""
+        return self.decode_to_height_maps(self.encode(height_maps)[0], height_maps.shape[-1])
+
     def forward(self, height_maps: torch.Tensor) -> VAEOutput:
         target = self.preprocess(height_maps)
         features = self.encoder(target)

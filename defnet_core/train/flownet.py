@@ -52,7 +52,7 @@ class FlowNetPart(Part):
                 FlowDataset(val, augment_config=None))
 
     def fingerprint(self, data, model_dir):
-        return f"{data}+{vae_fingerprint(model_dir)}" if self.vae is not None else data
+        return f"{data}+{vae_fingerprint(model_dir)}" if self.config.decoded_goal_probability > 0 else data
 
     def batch_loss(self, model, batch, training):
         inputs = batch["input"]
@@ -69,8 +69,6 @@ class FlowNetPart(Part):
                   else rows % 2 == 1)
         if not chosen.any():
             return inputs
-        goals = inputs[chosen, 1]
-        decoded = self.vae.decode_to_height_maps(self.vae.encode(goals)[0], goals.shape[-1])
         inputs = inputs.clone()
-        inputs[chosen, 1] = decoded.to(inputs.dtype)
+        inputs[chosen, 1] = self.vae.round_trip(inputs[chosen, 1]).to(inputs.dtype)
         return inputs

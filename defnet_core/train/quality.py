@@ -5,8 +5,8 @@
   gives at the recorded pick (pick + flow there) against the recorded place, mean pixels. Both also
   with the goal replaced by its VAE reconstruction (``_decoded_goal``): the policy's intermediate
   sub-goals are decoded images (policy.py, train/flownet.py).
-- PickNet: on the ground-truth flow, the pick as the policy takes it (argmax cell snapped to the
-  nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
+- PickNet: on the ground-truth flow, the pick as the policy takes it (the heatmap's peak snapped to
+  the nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
   mean and median distance in pixels and the share within 10 px.
 - Plans: for every validation episode with states s_0 .. s_n (s_0 the flat start, s_k the state
   after k folds), the roadmap's plan from the latent of s_0 to that of s_k; its length (hops) is
@@ -84,31 +84,26 @@ def episode_states(index: TransitionIndex) -> list[EpisodeStates]:
 
 
 @torch.no_grad()
-def flow_epe_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, batch_size: int = 32) -> float:
-    """Mean over the samples of the masked end-point error (px) of ``predict(batch) -> flow`` on the
-    ``input`` / ``flow`` / ``mask`` samples of a FlowDataset."""
-    total, count = 0.0, 0
+def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px=None,
+                   batch_size: int = 32) -> dict:
+    """One pass of ``predict(batch) -> flow`` over the ``input`` / ``flow`` / ``mask`` samples of a
+    FlowDataset: ``epe``, the mean over the samples of the masked end-point error (px); and with
+    ``actions_px`` (N, 4) pick u, v, place u, v of the samples in order, ``place``, the mean distance
+    (px) between pick + the predicted flow at the pick's pixel and the recorded place (else None)."""
+    actions_px = None if actions_px is None else np.asarray(actions_px, dtype=np.float64)
+    total, count, place_errors = 0.0, 0, []
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
-        total += float(masked_epe_loss(predict(batch), batch["flow"], batch["mask"])) * len(batch["flow"])
+        flow = predict(batch)
+        total += float(masked_epe_loss(flow, batch["flow"], batch["mask"])) * len(batch["flow"])
         count += len(batch["flow"])
-    return total / count
-
-
-@torch.no_grad()
-def place_error_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px, batch_size: int = 32) -> float:
-    """Mean distance (px) between pick + the predicted flow at the pick's pixel and the recorded place,
-    ``actions_px`` (N, 4) pick u, v, place u, v of the dataset's samples in order."""
-    actions_px = np.asarray(actions_px, dtype=np.float64)
-    errors = []
-    for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
-        flow = predict(batch).double().numpy()
-        for sample in flow:
-            pick, place = actions_px[len(errors), :2], actions_px[len(errors), 2:]
-            u, v = np.clip(np.rint(pick).astype(int), 0, np.array(sample.shape[:0:-1]) - 1)
-            errors.append(float(np.linalg.norm(pick + sample[:, v, u] - place)))
-    if len(errors) != len(actions_px):
-        raise ValueError(f"{len(actions_px)} actions for {len(errors)} samples")
-    return float(np.mean(errors))
+        if actions_px is not None:
+            for sample in flow.double().numpy():
+                pick, place = actions_px[len(place_errors), :2], actions_px[len(place_errors), 2:]
+                u, v = np.clip(np.rint(pick).astype(int), 0, np.array(sample.shape[:0:-1]) - 1)
+                place_errors.append(float(np.linalg.norm(pick + sample[:, v, u] - place)))
+    if actions_px is not None and len(place_errors) != len(actions_px):
+        raise ValueError(f"{len(actions_px)} actions for {len(place_errors)} samples")
+    return {"epe": total / count, "place": float(np.mean(place_errors)) if actions_px is not None else None}
 
 
 def pick_error_summary(pred_uv, true_uv, within_px: float = PICK_WITHIN_PX) -> dict:
@@ -195,19 +190,18 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                         "val_action_pairs": len(val_actions)},
                "mask_threshold_m": mask_threshold_m}
 
-    @torch.no_grad()
-    def with_decoded_goal(inputs: torch.Tensor) -> torch.Tensor:
-        goal = vae.decode_to_height_maps(vae.encode(inputs[:, 1])[0], data_size)
-        return torch.stack([inputs[:, 0], goal], dim=1)
-
     flows = FlowDataset(val, augment_config=None)
     actions_px = read_column(val_actions, "action_px")
-    for suffix, goals in (("", lambda inputs: inputs), ("_decoded_goal", with_decoded_goal)):
-        def predict(batch, goals=goals):
-            return flownet(goals(batch["input"].to(torch_device))).cpu()
+    for suffix, decoded in (("", False), ("_decoded_goal", True)):
+        @torch.no_grad()
+        def predict(batch, decoded=decoded):
+            inputs = batch["input"].to(torch_device)
+            if decoded:
+                inputs = torch.stack([inputs[:, 0], vae.round_trip(inputs[:, 1])], dim=1)
+            return flownet(inputs).cpu()
 
-        figures[f"flownet_epe_px{suffix}"] = flow_epe_px(predict, flows, batch_size)
-        figures[f"place_error_px_mean{suffix}"] = place_error_px(predict, flows, actions_px, batch_size)
+        errors = flow_errors_px(predict, flows, actions_px, batch_size)
+        figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]
     picks = predicted_picks(picknet, PickDataset(val, augment_config=None), read_column(val_actions, "mask_before"), batch_size)
     figures.update(pick_error_summary(picks, actions_px[:, :2]))
 

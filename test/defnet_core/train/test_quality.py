@@ -8,8 +8,8 @@ from defnet_core.data.datasets import FlowDataset, split_by_episode
 from defnet_core.data.shards import ShardReader
 from defnet_core.lsr import LSRConfig, build_roadmap
 from defnet_core.train.model_dir import load_index
-from defnet_core.train.quality import (EpisodeStates, episode_states, flow_epe_px, held_out_quality, pick_error_summary,
-                                       place_error_px, plan_quality)
+from defnet_core.train.quality import (EpisodeStates, episode_states, flow_errors_px, held_out_quality,
+                                       pick_error_summary, plan_quality)
 
 THRESHOLD = 0.0055
 
@@ -21,20 +21,21 @@ def validation(tiny_data):
 
 def test_a_perfect_flow_has_zero_end_point_error_and_a_3_4_offset_five(validation):
     dataset = FlowDataset(validation, augment_config=None)
-    assert flow_epe_px(lambda batch: batch["flow"], dataset, batch_size=3) == 0.0
+    assert flow_errors_px(lambda batch: batch["flow"], dataset, batch_size=3)["epe"] == 0.0
     offset = torch.tensor([3.0, 4.0])[None, :, None, None]
-    assert flow_epe_px(lambda batch: batch["flow"] + offset * batch["mask"][:, None], dataset) == pytest.approx(5.0)
+    assert flow_errors_px(lambda batch: batch["flow"] + offset * batch["mask"][:, None], dataset)["epe"] == pytest.approx(5.0)
 
 
 def test_place_error_is_pick_plus_the_flow_at_the_pick_against_the_recorded_place():
-    dataset = [{"input": torch.zeros(2, 20, 20)} for _ in range(3)]
+    dataset = [{"input": torch.zeros(2, 20, 20), "flow": torch.zeros(2, 20, 20), "mask": torch.ones(20, 20)}
+               for _ in range(3)]
     flow = torch.zeros(2, 20, 20)
     flow[:, 5, 4] = torch.tensor([3.0, 4.0])  # at pixel (u 4, v 5) only
     actions = [[4.2, 4.8, 7.2, 8.8],  # pick rounds to (4, 5): place (7.2, 8.8), right
                [4.0, 5.0, 7.0, 14.0],  # recorded place 5 px further in v than the flow says
                [30.0, 30.0, 30.0, 30.0]]  # outside the 20 px image: read at the corner pixel, flow 0
-    assert place_error_px(lambda batch: flow.expand(len(batch["input"]), -1, -1, -1), dataset, actions,
-                          batch_size=2) == pytest.approx(5 / 3)
+    assert flow_errors_px(lambda batch: flow.expand(len(batch["input"]), -1, -1, -1), dataset, actions,
+                          batch_size=2)["place"] == pytest.approx(5 / 3)
 
 
 def test_pick_error_summary_by_hand():
