@@ -30,15 +30,17 @@ CENTRE = np.array([0.5, 0.5])
 # The fold primitives: name -> how (pick, place) is drawn (see _draw_fold).
 PRIMITIVES = ("corner_to_centre", "corner_to_opposite_corner", "corner_to_edge_midpoint",
               "corner_to_adjacent_corner", "edge_to_opposite_edge", "random_on_cloth")
+CORNER_PRIMITIVES = PRIMITIVES[:4]
 # An episode follows one theme, which weights the primitives of its folds (PRIMITIVES' order; a
 # theme lists the first fold's weights, then every later fold's). The Latent Space Roadmap needs
 # the states of multi-fold sequences to recur across episodes to cluster them (LSR-v2), so most
 # episodes keep to two families of fold tasks (corners folded in; a triangle folded further), and a
-# share mixes every primitive to widen the covered states.
+# share mixes every primitive to widen the covered states (a corner to an edge's middle as often as
+# to the centre: it has 8 variants to the centre's 4).
 THEMES = {
     "corners_in": ((1, 0, 0, 0, 0, 0), (1, 0, 0, 0, 0, 0)),
     "triangle": ((0, 1, 0, 0, 0, 0), (1, 1, 0, 0, 0, 0)),
-    "mixed": ((4, 2, 1, 1, 1, 1), (4, 2, 1, 1, 1, 1)),
+    "mixed": ((3, 2, 3, 1, 1, 1), (3, 2, 3, 1, 1, 1)),
 }
 
 
@@ -47,7 +49,7 @@ class GenerationConfig:
     episodes_per_shard: int = 8
     min_folds: int = 1
     max_folds: int = 4
-    theme_weights: tuple[float, ...] = (0.45, 0.3, 0.25)  # in THEMES' order
+    theme_weights: tuple[float, ...] = (0.4, 0.4, 0.2)  # in THEMES' order
     pick_noise: float = 0.02      # std of the pick, cloth-normalised (0.02 = 6 mm on a 0.30 m towel)
     place_noise: float = 0.04     # std of the place, cloth-normalised
     no_action_pairs: bool = True
@@ -74,26 +76,34 @@ def _draw_theme(rng: np.random.Generator, config: GenerationConfig) -> str:
     return list(THEMES)[rng.choice(len(THEMES), p=weights / weights.sum())]
 
 
-def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tuple[np.ndarray, np.ndarray, int | None]:
-    """(pick, place, corner index or None) in cloth-normalised coordinates, before noise; a corner
-    fold takes a corner not folded yet while there is one."""
-    weights = np.asarray(weights, dtype=np.float64)
+def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tuple[np.ndarray, np.ndarray, set[int]] | None:
+    """(pick, place, the corners this fold takes) in cloth-normalised coordinates, before noise, or
+    None when the theme has no fold left. A corner fold picks a free corner, and the corner it lands
+    on is taken too: picking that one would grasp the layer just laid on it and undo the fold, which
+    no goal of the library does and which makes a state's fold count a lie. With no corner free,
+    only the primitives that need none remain."""
+    weights = np.asarray(weights, dtype=np.float64).copy()
+    free = [c for c in range(4) if c not in used_corners]
+    if not free:
+        weights[:len(CORNER_PRIMITIVES)] = 0.0
+    if weights.sum() == 0:
+        return None
     name = PRIMITIVES[rng.choice(len(PRIMITIVES), p=weights / weights.sum())]
-    free = [c for c in range(4) if c not in used_corners] or list(range(4))
-    corner = int(rng.choice(free))
-    if name == "corner_to_centre":
-        return CORNERS[corner], CENTRE, corner
-    if name == "corner_to_opposite_corner":
-        return CORNERS[corner], CORNERS[(corner + 2) % 4], corner
-    if name == "corner_to_edge_midpoint":  # one of the two edges the corner does not touch
-        return CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], corner
-    if name == "corner_to_adjacent_corner":
-        return CORNERS[corner], CORNERS[(corner + int(rng.choice([1, 3]))) % 4], corner
     if name == "edge_to_opposite_edge":
         edge = int(rng.integers(4))
-        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], None
-    pick = rng.uniform(0.0, 1.0, size=2)
-    return pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), None
+        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set()
+    if name == "random_on_cloth":
+        pick = rng.uniform(0.0, 1.0, size=2)
+        return pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), set()
+    corner = int(rng.choice(free))
+    if name == "corner_to_centre":
+        return CORNERS[corner], CENTRE, {corner}
+    if name == "corner_to_opposite_corner":
+        return CORNERS[corner], CORNERS[(corner + 2) % 4], {corner, (corner + 2) % 4}
+    if name == "corner_to_edge_midpoint":  # one of the two edges the corner does not touch
+        return CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], {corner}
+    landing = (corner + int(rng.choice([1, 3]))) % 4  # corner_to_adjacent_corner
+    return CORNERS[corner], CORNERS[landing], {corner, landing}
 
 
 def episode_seed(base_seed: int, episode: int) -> int:
@@ -108,15 +118,10 @@ def _observation(cell):
 
 def run_episode(cell, config: GenerationConfig, base_seed: int, episode: int) -> list[Transition]:
     """One episode's transitions (action pairs and, if configured, no-action pairs)."""
-    from sim_bridge.cloth import SimInputError
-    from sim_bridge.oracle import fold_action
-    from sim_bridge.goals import Fold
-
     seed = episode_seed(base_seed, episode)
     rng = np.random.default_rng(seed)
     cell.reset(seed)
     workspace = cell.workspace
-    half_roi = workspace.roi_side_m / 2 - 0.01
     transitions: list[Transition] = []
     used_corners: set[int] = set()
     height, mask = _observation(cell)
@@ -133,28 +138,43 @@ def run_episode(cell, config: GenerationConfig, base_seed: int, episode: int) ->
     first_weights, later_weights = THEMES[_draw_theme(rng, config)]
     for step in range(n_folds):
         before = (height, mask, particles)
-        if config.no_action_pairs:  # the same state seen again: only the sensor noise differs
-            again = _observation(cell)
+        again = _observation(cell) if config.no_action_pairs else None  # only the sensor noise differs
+        executed = _execute_fold(cell, rng, config, first_weights if step == 0 else later_weights, used_corners)
+        if executed is None:
+            break  # no fold left in the theme, or none could be placed on this towel: the episode ends
+        pick, place, taken = executed
+        used_corners |= taken
+        if config.no_action_pairs:
             record(step, before, (*again, particles), particles[0, :2], particles[0, :2])
-        for _ in range(config.max_redraws):
-            pick_st, place_st, corner = _draw_fold(rng, first_weights if step == 0 else later_weights, used_corners)
-            fold = Fold(pick=tuple(np.clip(pick_st + rng.normal(0.0, config.pick_noise, 2), 0.0, 1.0)),
-                        place=tuple(place_st + rng.normal(0.0, config.place_noise, 2)))
-            pick, place = fold_action(cell.sim, fold)
-            place = np.clip(place, -half_roi, half_roi)
-            try:
-                cell.execute(pick, place)
-                break
-            except SimInputError:  # the pick missed the towel or left the workspace: draw again
-                continue
-        else:
-            break  # no fold could be placed on this towel: end the episode here
-        if corner is not None:
-            used_corners.add(corner)
         height, mask = _observation(cell)
         particles = cell.particles()
         record(step, before, (height, mask, particles), pick, place)
     return transitions
+
+
+def _execute_fold(cell, rng, config: GenerationConfig, weights, used_corners: set[int]):
+    """Draw a fold of the theme and execute it: (pick, place in table metres, corners taken), or None
+    when the theme has no fold left or no drawn fold could be placed (its pick missed the towel)."""
+    from sim_bridge.cloth import SimInputError
+    from sim_bridge.goals import Fold
+    from sim_bridge.oracle import fold_action
+
+    half_roi = cell.workspace.roi_side_m / 2 - 0.01
+    for _ in range(config.max_redraws):
+        drawn = _draw_fold(rng, weights, used_corners)
+        if drawn is None:
+            return None
+        pick_st, place_st, taken = drawn
+        fold = Fold(pick=tuple(np.clip(pick_st + rng.normal(0.0, config.pick_noise, 2), 0.0, 1.0)),
+                    place=tuple(place_st + rng.normal(0.0, config.place_noise, 2)))
+        pick, place = fold_action(cell.sim, fold)
+        place = np.clip(place, -half_roi, half_roi)
+        try:
+            cell.execute(pick, place)
+            return pick, place, taken
+        except SimInputError:  # the pick missed the towel or left the workspace: draw again
+            continue
+    return None
 
 
 _CELLS: dict = {}

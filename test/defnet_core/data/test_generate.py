@@ -50,6 +50,21 @@ def test_corner_folds_take_free_corners_first():
     assert picks == {(0.0, 1.0)}
 
 
+def test_a_corner_folded_onto_takes_that_corner_too():
+    rng = np.random.default_rng(0)
+    triangle_first, triangle_later = THEMES["triangle"]
+    pick, place, taken = _draw_fold(rng, triangle_first, set())
+    assert np.abs(pick - place).tolist() == [1.0, 1.0] and len(taken) == 2  # opposite corners, both taken
+    # the next fold of the triangle takes one of the two corners left, never the one folded onto
+    left = {(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)} - {tuple(pick), tuple(place)}
+    picks = {tuple(_draw_fold(rng, triangle_later, taken)[0]) for _ in range(20)}
+    assert picks == left
+    # no corner free: a corner theme has no fold left, a mixed one draws edge or random folds only
+    assert _draw_fold(rng, triangle_later, {0, 1, 2, 3}) is None
+    for _ in range(20):
+        assert _draw_fold(rng, THEMES["mixed"][1], {0, 1, 2, 3})[2] == set()
+
+
 def test_bad_config_and_missing_ray_are_clear_errors(tmp_path):
     with pytest.raises(ValueError, match="max_folds"):
         GenerationConfig(min_folds=3, max_folds=2)
