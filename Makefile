@@ -27,7 +27,7 @@ install: $(STAMP)
 
 # Retrain the shipped default model from scratch (models/default/README.md): the same 108 seeded
 # shards of episodes, every part with config/train.yaml, the held-out figures. Hours on 2 CPU cores.
-MODEL_DATA ?= data/sim_v1
+MODEL_DATA ?= data/sim_v2
 MODEL_OUT  ?= out/default-model
 default-model: $(STAMP)
 	$(VENV)/bin/defnet generate --out $(MODEL_DATA) --shards 108 --episodes-per-shard 8 --workers 2 --seed 0
