@@ -95,7 +95,7 @@ def test_episode_states_follow_the_action_pairs(validation):
 def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validation):
     figures = held_out_quality(trained_folder, tiny_data)
     assert figures["data"]["val_episodes"] == len(np.unique(validation.episode))
-    assert figures["data"]["val_action_pairs"] == len(validation.actions_only()) == 8
+    assert figures["data"]["val_action_pairs"] == len(validation.actions_only()) == 6
     assert figures["mask_threshold_m"] == THRESHOLD  # config/camera.yaml: 5 sigma + half a quantisation step
     assert figures["flownet_epe_px"] > 0 and figures["flownet_epe_px_decoded_goal"] > 0
     assert figures["place_error_px_mean"] >= 0 and figures["place_error_px_mean_decoded_goal"] >= 0
@@ -113,4 +113,4 @@ def test_quality_verb_prints_the_same_figures(trained_folder, tiny_data, capsys)
 
     assert defnet(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--json"]) == 0
     figures = json.loads(capsys.readouterr().out)
-    assert figures["data"]["val_action_pairs"] == 8 and "plan_length_right" in figures
+    assert figures["data"]["val_action_pairs"] == 6 and "plan_length_right" in figures

@@ -44,14 +44,14 @@ def test_train_all_writes_a_complete_model_folder(trained_folder, tiny_data):
         assert record["file"] == f"{part}.pt"
         assert record["command"] == "defnet train all (test)"
         assert record["epochs"] == 2 and record["best_epoch"] in (1, 2)
-        assert record["data"]["transitions"] == 30 and record["data"]["episodes"] == 6
+        assert record["data"]["transitions"] == 26 and record["data"]["episodes"] == 6
         assert record["data"]["train_episodes"] + record["data"]["val_episodes"] == 6
         assert record["wall_time_s"] > 0 and np.isfinite(record["validation"]["loss"])
         assert record["config"]["epochs"] == 2
-    # action pairs only for the FAM and the APM, all pairs for the VAE: 15 of the 30 are action pairs
-    assert model_card["vae"]["data"]["train_samples"] + model_card["vae"]["data"]["val_samples"] == 30
+    # action pairs only for the FAM and the APM, all pairs for the VAE: 13 of the 26 are action pairs
+    assert model_card["vae"]["data"]["train_samples"] + model_card["vae"]["data"]["val_samples"] == 26
     for part in ("flownet", "picknet", "apm"):
-        assert model_card[part]["data"]["train_samples"] + model_card[part]["data"]["val_samples"] == 15
+        assert model_card[part]["data"]["train_samples"] + model_card[part]["data"]["val_samples"] == 13
     assert model_card["vae"]["config"]["model"]["widths"] == [4, 8, 8, 8]
     assert model_card["lsr"]["file"] == "lsr.npz" and model_card["lsr"]["edges"] >= 1
     assert model_card["lsr"]["config"]["roadmap"]["tau_search"] == "plans"  # config/train.yaml's
