@@ -3,8 +3,9 @@
 - FlowNet: mean end-point error in pixels on the cloth pixels (the masked EPE of the loss, per
   action pair, averaged over the validation action pairs), no augmentation; and the place FlowNet
   gives at the recorded pick (pick + flow there) against the recorded place, mean pixels. Both also
-  with the goal replaced by its VAE reconstruction (``_decoded_goal``): the policy's intermediate
-  sub-goals are decoded images (policy.py, train/flownet.py).
+  with the goal replaced by its VAE reconstruction (``_decoded_goal``) and by the decoded roadmap
+  node nearest to its latent (``_node_goal``): the policy's intermediate sub-goals are decoded
+  nodes (policy.py, train/flownet.py).
 - PickNet: on the ground-truth flow, the pick as the policy takes it (the heatmap's peak snapped to
   the nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
   mean and median distance in pixels and the share within 10 px.
@@ -13,7 +14,14 @@
   right when it is k. Reported overall and by k (the goal tiers are 1-4 folds).
 - Sub-goals: for every plan of the right length, the decoded node i (i = 1 .. k) against the true
   mask of s_i: IoU of the decoded height map thresholded at the observation's mask threshold
-  (perception: cloth = height above it) with the recorded mask.
+  (perception: cloth = height above it) with the recorded mask. A plan of the right length may
+  fold in another order than the episode did (all corners in: 4! orders, each a shortest path); its
+  sub-goals are then states the episode never passed through, with no true mask to compare with.
+  So the shortest path compared is the episode's own order where the roadmap has it: the one whose
+  node i is the node of s_i at the most positions, the seeded draw on a tie
+  (``episode_order_path``). Also reported: the intermediate nodes alone (i < k; the policy's last
+  sub-goal is the goal image itself, not its node), and the seeded draw's nodes, order mismatches
+  and all.
 
 The split is the one recorded in model.yaml: episodes no part was trained on.
 """
@@ -128,13 +136,29 @@ def predicted_picks(picknet, dataset: PickDataset, cloth_masks: np.ndarray, batc
     return np.asarray(picks, dtype=np.float64)
 
 
+def episode_order_path(paths: list[list[int]], state_nodes: list[int], drawn: list[int]) -> list[int]:
+    """Of the shortest ``paths`` (node ids, start .. goal), the one whose intermediate node i is
+    ``state_nodes[i]`` (the node of the episode's state s_i) at the most positions; ``drawn`` when it
+    is among the best, else the first of them."""
+    def matches(path):
+        return sum(path[i] == state_nodes[i] for i in range(1, len(path) - 1))
+
+    best = max(matches(path) for path in paths)
+    return drawn if matches(drawn) == best else next(path for path in paths if matches(path) == best)
+
+
 def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[np.ndarray], np.ndarray],
                  roadmap: Roadmap, episodes: list[EpisodeStates], mask_threshold_m: float, seed: int = 0) -> dict:
     """Plan length right and sub-goal IoU (see the module's docstring) for ``encode(heights (B, H, W))
     -> latents (B, D)`` and ``decode(latents) -> heights (B, H, W)``."""
     rng = np.random.default_rng(seed)
     right_by_folds: dict[int, list[bool]] = defaultdict(list)
-    ious, no_path = [], 0
+    ious, intermediate_ious, drawn_ious, in_order, multi_fold, no_path = [], [], [], 0, 0, 0
+
+    def node_ious(path, states, k):
+        decoded = decode(roadmap.node_latents[path[1:]])
+        return [mask_iou(decoded[i - 1] > mask_threshold_m, states.masks[i]) for i in range(1, k + 1)]
+
     for states in episodes:
         latents = encode(states.heights)
         for k in range(1, states.n_folds + 1):
@@ -146,9 +170,17 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
                 continue
             right = len(plan.chosen) - 1 == k
             right_by_folds[k].append(right)
-            if right:
-                decoded = decode(plan.latents[1:])
-                ious += [mask_iou(decoded[i - 1] > mask_threshold_m, states.masks[i]) for i in range(1, k + 1)]
+            if not right:
+                continue
+            state_nodes = [roadmap.nearest_node(z) for z in latents[:k + 1]]
+            path = episode_order_path(plan.paths, state_nodes, plan.chosen)
+            path_ious = node_ious(path, states, k)
+            ious += path_ious
+            intermediate_ious += path_ious[:-1]
+            drawn_ious += path_ious if path == plan.chosen else node_ious(plan.chosen, states, k)
+            if k >= 2:
+                multi_fold += 1
+                in_order += path[1:-1] == state_nodes[1:-1]
     plans = sum(len(v) for v in right_by_folds.values())
     return {
         "plans": plans,
@@ -157,6 +189,10 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
         "no_path": no_path,
         "subgoals": len(ious),
         "subgoal_iou": float(np.mean(ious)) if ious else None,
+        "subgoal_iou_intermediate": float(np.mean(intermediate_ious)) if intermediate_ious else None,
+        "subgoal_iou_drawn_path": float(np.mean(drawn_ious)) if drawn_ious else None,
+        # right-length plans of two or more folds with a shortest path through every intermediate state's node
+        "episode_order_among_shortest_paths": in_order / multi_fold if multi_fold else None,
     }
 
 
@@ -192,12 +228,18 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
     flows = FlowDataset(val, augment_config=None)
     actions_px = read_column(val_actions, "action_px")
-    for suffix, decoded in (("", False), ("_decoded_goal", True)):
+    node_latents = torch.as_tensor(roadmap.node_latents, dtype=torch.float32, device=torch_device)
+
+    def node_goal(goals):
+        nodes = torch.cdist(vae.encode(goals)[0], node_latents, p=1).argmin(dim=1)
+        return vae.decode_to_height_maps(node_latents[nodes], goals.shape[-1])
+
+    for suffix, goal in (("", None), ("_decoded_goal", vae.round_trip), ("_node_goal", node_goal)):
         @torch.no_grad()
-        def predict(batch, decoded=decoded):
+        def predict(batch, goal=goal):
             inputs = batch["input"].to(torch_device)
-            if decoded:
-                inputs = torch.stack([inputs[:, 0], vae.round_trip(inputs[:, 1])], dim=1)
+            if goal is not None:
+                inputs = torch.stack([inputs[:, 0], goal(inputs[:, 1]).to(inputs.dtype)], dim=1)
             return flownet(inputs).cpu()
 
         errors = flow_errors_px(predict, flows, actions_px, batch_size)

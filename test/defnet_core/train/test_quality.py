@@ -74,6 +74,37 @@ def test_plan_quality_on_a_hand_built_chain():
     assert figures["plan_length_right_by_folds"] == pytest.approx({1: 1 / 3, 2: 1.0})
     # the chain's sub-goals: k=1 -> [state 1: IoU 0.5]; k=2 -> [state 1: 0.5, state 2: 1.0]
     assert figures["subgoals"] == 3 and figures["subgoal_iou"] == pytest.approx(2 / 3)
+    assert figures["subgoal_iou_intermediate"] == 0.5 and figures["subgoal_iou_drawn_path"] == pytest.approx(2 / 3)
+    assert figures["episode_order_among_shortest_paths"] == 1.0
+
+
+def test_sub_goals_are_compared_along_the_episodes_own_fold_order():
+    """Two corners, A (top half) and B (bottom half), folded in either order: start -> A -> both and
+    start -> B -> both are the two shortest paths. The episode folded B first."""
+    def encode(heights):  # latent = (height of the top half, of the bottom half), mm
+        return np.stack([heights[:, :4].mean(axis=(1, 2)), heights[:, 4:].mean(axis=(1, 2))], axis=1) * 1000.0
+
+    def decode(latents):
+        heights = np.zeros((len(latents), 8, 8), dtype=np.float32)
+        heights[:, :4], heights[:, 4:] = latents[:, :1, None] / 1000.0, latents[:, 1:, None] / 1000.0
+        return heights
+
+    start, a, b, both = [0.0, 0.0], [10.0, 0.0], [0.0, 10.0], [10.0, 10.0]
+    z0 = np.array([start, start, a, b, start, a, b, both])
+    z1 = np.array([a, b, both, both, start, a, b, both]) + np.array([[0.0]] * 4 + [[0.1]] * 4)
+    roadmap = build_roadmap(z0, z1, [1, 1, 1, 1, 0, 0, 0, 0], LSRConfig(tau=1.0))
+    heights = decode(np.array([start, b, both]))
+    episode = EpisodeStates(0, heights, heights > THRESHOLD)
+    drawn = set()
+    for seed in range(8):
+        figures = plan_quality(encode, decode, roadmap, [episode], THRESHOLD, seed=seed)
+        assert figures["plan_length_right_by_folds"] == {1: 1.0, 2: 1.0}
+        # k=1: [B: 1.0]; k=2 along B first: [B: 1.0, both: 1.0], whichever order the seed drew
+        assert figures["subgoals"] == 3 and figures["subgoal_iou"] == 1.0 and figures["subgoal_iou_intermediate"] == 1.0
+        assert figures["episode_order_among_shortest_paths"] == 1.0
+        drawn.add(figures["subgoal_iou_drawn_path"])
+    # a draw of A first scores the A node against the B mask: IoU 0, so (1 + 0 + 1) / 3
+    assert sorted(drawn) == pytest.approx([2 / 3, 1.0])
 
 
 def test_episode_states_follow_the_action_pairs(validation):
@@ -99,6 +130,7 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert figures["mask_threshold_m"] == THRESHOLD  # config/camera.yaml: 5 sigma + half a quantisation step
     assert figures["flownet_epe_px"] > 0 and figures["flownet_epe_px_decoded_goal"] > 0
     assert figures["place_error_px_mean"] >= 0 and figures["place_error_px_mean_decoded_goal"] >= 0
+    assert figures["flownet_epe_px_node_goal"] > 0 and figures["place_error_px_mean_node_goal"] >= 0
     assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
     assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
     assert 0 <= figures["plan_length_right"] <= 1
