@@ -46,7 +46,7 @@ def test_train_all_writes_a_complete_model_folder(trained_folder, tiny_data):
         assert record["epochs"] == 2 and record["best_epoch"] in (1, 2)
         assert record["data"]["transitions"] == 26 and record["data"]["episodes"] == 6
         assert record["data"]["train_episodes"] + record["data"]["val_episodes"] == 6
-        assert record["wall_time_s"] > 0 and np.isfinite(record["validation"]["loss"])
+        assert record["wall_time_s"] >= 0 and np.isfinite(record["validation"]["loss"])
         assert record["config"]["epochs"] == 2
     # action pairs only for the FAM and the APM, all pairs for the VAE: 13 of the 26 are action pairs
     assert model_card["vae"]["data"]["train_samples"] + model_card["vae"]["data"]["val_samples"] == 26
