@@ -161,6 +161,7 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
 
     for states in episodes:
         latents = encode(states.heights)
+        state_nodes = [roadmap.nearest_node(z) for z in latents]  # the node of every state s_0 .. s_n
         for k in range(1, states.n_folds + 1):
             try:
                 plan = roadmap.plan(latents[0], latents[k], rng)
@@ -172,7 +173,6 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
             right_by_folds[k].append(right)
             if not right:
                 continue
-            state_nodes = [roadmap.nearest_node(z) for z in latents[:k + 1]]
             path = episode_order_path(plan.paths, state_nodes, plan.chosen)
             path_ious = node_ious(path, states, k)
             ious += path_ious
@@ -180,7 +180,7 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
             drawn_ious += path_ious if path == plan.chosen else node_ious(plan.chosen, states, k)
             if k >= 2:
                 multi_fold += 1
-                in_order += path[1:-1] == state_nodes[1:-1]
+                in_order += path[1:-1] == state_nodes[1:k]
     plans = sum(len(v) for v in right_by_folds.values())
     return {
         "plans": plans,
@@ -228,11 +228,10 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
     flows = FlowDataset(val, augment_config=None)
     actions_px = read_column(val_actions, "action_px")
-    node_latents = torch.as_tensor(roadmap.node_latents, dtype=torch.float32, device=torch_device)
-
     def node_goal(goals):
-        nodes = torch.cdist(vae.encode(goals)[0], node_latents, p=1).argmin(dim=1)
-        return vae.decode_to_height_maps(node_latents[nodes], goals.shape[-1])
+        nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]
+        z = torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32, device=torch_device)
+        return vae.decode_to_height_maps(z, goals.shape[-1])
 
     for suffix, goal in (("", None), ("_decoded_goal", vae.round_trip), ("_node_goal", node_goal)):
         @torch.no_grad()
