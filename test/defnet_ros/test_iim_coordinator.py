@@ -142,9 +142,16 @@ class Rig:
         self.executor = MultiThreadedExecutor(num_threads=6, context=self.context)
         self.executor.add_node(self.coordinator)
         self.executor.add_node(self.peer)
-        self.thread = threading.Thread(target=self.executor.spin, daemon=True)
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.spin, daemon=True)
         self.thread.start()
         self.wait(lambda: self.fold_client.service_is_ready() and self.cancel_client.service_is_ready(), "services")
+
+    def spin(self) -> None:
+        # not executor.spin(): its shutdown destroys the guard condition while spin is still waiting on
+        # it (rclpy Jazzy: AttributeError in the spin thread); close() ends this loop before shutdown
+        while not self.stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
 
     def wait(self, condition, what: str, timeout_s: float = 10.0):
         deadline = time.monotonic() + timeout_s
@@ -163,8 +170,9 @@ class Rig:
         return future.result()
 
     def close(self) -> None:
-        self.executor.shutdown()
+        self.stop.set()
         self.thread.join(timeout=10)
+        self.executor.shutdown()
         self.coordinator.destroy_node()
         self.peer.destroy_node()
         rclpy.try_shutdown(context=self.context)
