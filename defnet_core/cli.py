@@ -74,7 +74,8 @@ def _eval(args) -> int:
     config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials,
                         model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
-                        min_action_px=args.min_action_px, figures=not args.no_figures, **methods)
+                        min_action_px=args.min_action_px, extra_actions=args.extra_actions,
+                        figures=not args.no_figures, **methods)
     try:
         summary = run_eval(config)
     except (PolicyModelError, CheckpointError, RoadmapFileError) as exc:  # the model folder is unusable
@@ -250,6 +251,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
     evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
     evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")
+    evaluate.add_argument("--extra-actions", type=int, default=1,
+                          help="the IIM's action budget: the first plan's steps + this many (default 1)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

@@ -34,10 +34,10 @@ from defnet_core.models.picknet import pick_and_place_from_flow
 from defnet_core.perception import HeightMapObservation, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
 
-# Why an episode ended: the IIM's stops (its three conditions and our plan_grew, see run_iim: the
-# episode ran to its end), a roadmap without a path between start and goal, an action the
+# Why an episode ended: the IIM's stops (its three conditions and our action_budget, see run_iim:
+# the episode ran to its end), a roadmap without a path between start and goal, an action the
 # environment refused, or (methods that precompute their actions) the sequence done.
-IIM_STOPS = ("plan_empty", "action_too_short", "max_steps", "plan_grew")
+IIM_STOPS = ("plan_empty", "action_too_short", "max_steps", "action_budget")
 STOP_REASONS = IIM_STOPS + ("no_path", "action_rejected", "sequence_done")
 
 
@@ -57,6 +57,7 @@ class ActionRejected(Exception):
 class PolicyConfig:
     min_action_px: float = 10.0  # FabricFlowNet drops actions shorter than 10 px (REFERENCE.md)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
+    extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
     device: str = "cpu"
     mask_threshold_m: float | None = None  # cloth = height above this; None: config/camera.yaml's threshold
@@ -67,6 +68,8 @@ class PolicyConfig:
                 f"min_action_px must be a finite number >= 0 px, got {self.min_action_px!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
+        require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
+                and self.extra_actions >= 0, f"extra_actions must be an int >= 0, got {self.extra_actions!r}")
         require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
                 f"seed must be an int >= 0, got {self.seed!r}")
         require(isinstance(self.device, str) and (self.device == "cpu" or self.device.startswith("cuda")),
@@ -374,12 +377,12 @@ def nearest_cloth_pixel(uv, cloth_mask: np.ndarray) -> np.ndarray:
 Proposer = Callable[[HeightMapObservation, PlanResult], Action]
 
 
-def plan_grew(first_steps: int | None, steps: int, actions: int) -> str | None:
-    """The detail of run_iim's ``plan_grew`` stop when a replan of ``steps`` after ``actions`` actions
-    is longer than the episode's first plan of ``first_steps`` (None: it is the first plan), else None."""
-    if first_steps is None or steps <= first_steps:
+def over_budget(first_steps: int | None, actions: int, extra_actions: int) -> str | None:
+    """The detail of run_iim's ``action_budget`` stop when ``actions`` executed reach the episode's
+    first plan of ``first_steps`` plus ``extra_actions`` (None: no plan yet), else None."""
+    if first_steps is None or actions < first_steps + extra_actions:
         return None
-    return f"{steps} step(s) planned after {actions} action(s), {first_steps} at the start"
+    return f"{actions} action(s) executed: the first plan's {first_steps} step(s) + {extra_actions} extra"
 
 
 def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None = None, seed: int | None = None,
@@ -388,11 +391,12 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     act towards the plan's first sub-goal, execute, observe, repeat.
 
     Its stops: the plan is empty, the action is too short, ``max_steps`` actions, and one of ours,
-    ``plan_grew``: a replan after an action that has more steps than the episode's first plan. The
-    towel then lies off every path the roadmap knows from its start (e.g. a fold that landed between
-    two nodes), and the roadmap's way to the goal leads back through earlier states (unfolding to
-    the flat towel): in simulation, following it crumpled a towel one fold away from its goal. A plan
-    that stays within the first one's length is followed (an action that did not help is retried).
+    ``action_budget``: as many actions as the episode's first plan had steps plus the config's
+    ``extra_actions`` (default 1). The IIM retries a fold that did not reach its node, and replans
+    one that went elsewhere; the budget ends an episode whose replans keep the towel on one node
+    (corrections of 10-20 px the roadmap does not resolve) or lead back through earlier states. It was
+    chosen by closed-loop runs on the validation goals (config/validation_goals.yaml, BENCHMARKS.md),
+    against no budget and against stopping at the first replan longer than the first plan.
 
     ``propose(observation, plan)`` chooses the action (default: the FAM towards ``plan.subgoal(0)``;
     the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
@@ -410,12 +414,12 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
             plan = policy.plan(observation, goal)
         except NoPathError as exc:
             return episode.stop("no_path", str(exc))
-        grew = plan_grew(len(episode.plans[0]) if episode.plans else None, len(plan), len(episode.actions))
         episode.plans.append(plan)
         if plan.is_empty:
             return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
-        if grew:
-            return episode.stop("plan_grew", grew)
+        spent = over_budget(len(episode.plans[0]), len(episode.actions), policy.config.extra_actions)
+        if spent:
+            return episode.stop("action_budget", spent)
         action = propose(observation, plan)
         if action.too_short:
             return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")

@@ -4,9 +4,9 @@ The ROS counterpart of :func:`defnet_core.policy.run_iim`: each step takes a fre
 stamped after the arm is back home and the towel had ``settle_s`` to settle), the planner's answer
 for it (plan info + sub-goal) and the proposer's action for it, all matched by the observation's
 stamp, sends the action to ur5_driver and waits for its result; it stops when the plan is empty, the
-action is shorter than ``min_action_px``, after ``max_steps`` actions, or when a replan after an
-action has more steps than the fold's first plan (``plan_grew``: the towel left the roadmap's
-paths, see defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when
+action is shorter than ``min_action_px``, after ``max_steps`` actions, or after as many actions as
+the fold's first plan had steps plus ``extra_actions`` (``action_budget``, see
+defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when
 something fails (it then answers false with the reason).
 Interfaces (QoS in brackets):
 
@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from defnet_core.metrics import mask_iou
 from defnet_core.perception import KinectConfig
-from defnet_core.policy import IIM_STOPS, plan_grew
+from defnet_core.policy import IIM_STOPS, over_budget
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
                                     pose_array_to_points)
@@ -135,6 +135,8 @@ class IimCoordinator(Node):
     def __init__(self, **node_kwargs):
         super().__init__("iim_coordinator", **node_kwargs)
         self.max_steps = declare(self, "max_steps", 8, "IIM: most pick-and-places per fold", 1, 100)
+        self.extra_actions = declare(self, "extra_actions", 1,
+                                     "IIM: a fold takes at most its first plan's steps + this many actions", 0, 100)
         self.min_action_px = declare(self, "min_action_px", 10.0,
                                      "IIM: an action shorter than this (observation px) ends the fold", 0.0, 1000.0)
         self.settle_s = declare(self, "settle_s", 0.5,
@@ -310,9 +312,9 @@ class IimCoordinator(Node):
                     raise FoldAborted("plan_empty", info.message)
                 if not info.ok:
                     raise FoldAborted(info.outcome, f"fpm_planner: {info.message}")
-                grew = plan_grew(first_plan, info.steps_remaining, steps)
-                if grew:
-                    raise FoldAborted("plan_grew", grew)
+                spent = over_budget(first_plan, steps, self.extra_actions)
+                if spent:
+                    raise FoldAborted("action_budget", spent)
                 if first_plan is None:
                     first_plan = info.steps_remaining
                 if len(points) != 2:

@@ -53,6 +53,7 @@ class EvalConfig:
     seed: int = 0
     max_steps: int | None = None  # None: twice the goal's tier
     min_action_px: float = 10.0
+    extra_actions: int = 1  # the IIM's action budget: first plan's steps + this (PolicyConfig)
     figures: bool = True
 
     def __post_init__(self):
@@ -66,6 +67,13 @@ class EvalConfig:
                 f"max_steps must be None or an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.min_action_px, (int, float)) and math.isfinite(self.min_action_px)
                 and self.min_action_px >= 0, f"min_action_px must be a finite number >= 0, got {self.min_action_px!r}")
+        require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
+                and self.extra_actions >= 0, f"extra_actions must be an int >= 0, got {self.extra_actions!r}")
+
+    def policy_config(self):
+        from defnet_core.policy import PolicyConfig
+
+        return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions)
 
     def steps_for(self, tier: int) -> int:
         return 2 * tier if self.max_steps is None else self.max_steps
@@ -168,7 +176,7 @@ def _init_worker(config: EvalConfig) -> None:
     """Per process: one simulated cell, the policy (when a learned method runs), the goal library."""
     import torch
 
-    from defnet_core.policy import DeFNetPolicy, PolicyConfig
+    from defnet_core.policy import DeFNetPolicy
     from sim_bridge.cell import SimCell
     from sim_bridge.goals import GoalLibrary
     from sim_bridge.oracle import sim_config_for
@@ -178,7 +186,7 @@ def _init_worker(config: EvalConfig) -> None:
     _WORKER["config"] = config
     _WORKER["cell"] = SimCell(sim_config_for(config.grid))
     _WORKER["library"] = GoalLibrary.load(config.goals_path)
-    _WORKER["policy"] = (DeFNetPolicy.load(config.model_dir, PolicyConfig(min_action_px=config.min_action_px))
+    _WORKER["policy"] = (DeFNetPolicy.load(config.model_dir, config.policy_config())
                          if NEEDS_MODEL & set(config.methods) else None)
     _WORKER["goal_states"] = {}
 
@@ -200,7 +208,7 @@ def run_episode(job: tuple[str, str, int, str | None]) -> dict:
     record = {"method": method, "goal": goal_name, "tier": goal.tier, "trial": trial, "seed": seed,
               "status": "failed", "failure": goal_failure, "stop_reason": None, "stop_detail": None,
               "n_actions": None, "error_mm": None, "iou": None, "wall_s": None, "actions": [],
-              "n_shortest_paths": [], "goal_node_distance": None}
+              "n_shortest_paths": [], "plan_steps": [], "start_nodes": [], "goal_node_distance": None}
     images = {}
     if goal_failure is None:
         start = time.perf_counter()
@@ -219,6 +227,7 @@ def run_episode(job: tuple[str, str, int, str | None]) -> dict:
                           iou=mask_iou(final.mask, goal_observation.mask),
                           actions=[_action_record(a) for a in episode.actions],
                           n_shortest_paths=[p.n_shortest_paths for p in episode.plans],
+                          plan_steps=[len(p) for p in episode.plans], start_nodes=[p.start_node for p in episode.plans],
                           goal_node_distance=episode.plans[0].goal_distance if episode.plans else None)
             first_plan = episode.plans[0].subgoals if episode.plans else np.zeros((0, *final.height.shape))
             images = {"start": episode.observations[0].height, "final": final.height, "subgoals": first_plan}
@@ -270,7 +279,7 @@ def _check_run_settings(config: EvalConfig) -> None:
     from sim_bridge.oracle import sim_config_for
 
     settings = {"format": RUN_FORMAT, "seed": config.seed, "max_steps": config.max_steps,
-                "min_action_px": config.min_action_px,
+                "min_action_px": config.min_action_px, "extra_actions": config.extra_actions,
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"
@@ -325,12 +334,12 @@ class EvalSummary:
 def run_eval(config: EvalConfig, progress: bool = True) -> EvalSummary:
     from tqdm import tqdm
 
-    from defnet_core.policy import DeFNetPolicy, PolicyConfig
+    from defnet_core.policy import DeFNetPolicy
     from sim_bridge.goals import GoalLibrary
 
     goals = list(GoalLibrary.load(config.goals_path).goals.values())
     if NEEDS_MODEL & set(config.methods):  # a missing or broken model is one clear error, before any work
-        DeFNetPolicy.load(config.model_dir, PolicyConfig(min_action_px=config.min_action_px))
+        DeFNetPolicy.load(config.model_dir, config.policy_config())
     out = Path(config.out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     _check_run_settings(config)

@@ -184,17 +184,24 @@ class ScriptedEnv:
         self.executed.append((pick_xy, place_xy))
 
 
-def test_stop_plan_grew_when_an_action_leads_away_from_the_goal(models, chain, states):
-    # one corner in -> (action) -> flat: the plan to two corners in grows from 1 step to 2
+def test_stop_action_budget_after_the_first_plans_steps_and_the_extra_actions(models, chain, states):
+    # one corner in -> (action) -> flat -> flat: the plan to two corners in has 1 step, then 2; the
+    # budget is 1 + extra_actions actions, whatever the replans say
     env = ScriptedEnv([states[1], states[0]])
     episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
-    assert episode.stop_reason == "plan_grew" and len(env.executed) == 1
-    assert [len(plan) for plan in episode.plans] == [1, 2]
-    assert episode.stop_detail == "2 step(s) planned after 1 action(s), 1 at the start"
-    # an action that leaves the plan as long is retried: flat -> flat keeps 2 steps until max_steps
+    assert episode.stop_reason == "action_budget" and len(env.executed) == 2
+    assert [len(plan) for plan in episode.plans] == [1, 2, 2]
+    assert episode.stop_detail == "2 action(s) executed: the first plan's 1 step(s) + 1 extra"
+    env = ScriptedEnv([states[1], states[0]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0, extra_actions=0), env, states[2], max_steps=5)
+    assert episode.stop_reason == "action_budget" and len(env.executed) == 1
+    # an action that leaves the plan as long is retried within the budget: flat -> flat keeps 2 steps
     env = ScriptedEnv([states[0]])
-    episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=3)
-    assert episode.stop_reason == "max_steps" and len(env.executed) == 3
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0, extra_actions=3), env, states[2], max_steps=4)
+    assert episode.stop_reason == "max_steps" and len(env.executed) == 4
+    env = ScriptedEnv([states[0]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
+    assert episode.stop_reason == "action_budget" and len(env.executed) == 3
 
 
 def test_stop_no_path_between_roadmap_components(models, states, latents):
@@ -274,6 +281,8 @@ def test_policy_config_is_validated():
         PolicyConfig(min_action_px=-1)
     with pytest.raises(ConfigError, match="max_steps must be an int >= 1, got 0"):
         PolicyConfig(max_steps=0)
+    with pytest.raises(ConfigError, match="extra_actions must be an int >= 0, got -1"):
+        PolicyConfig(extra_actions=-1)
     with pytest.raises(ConfigError, match="device must be 'cpu' or 'cuda"):
         PolicyConfig(device="tpu")
 

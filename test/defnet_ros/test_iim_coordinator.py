@@ -255,17 +255,17 @@ def test_the_fold_runs_until_the_plan_is_empty(make_rig):
         assert t.planning_s < t.step_s and t.observation_s <= t.step_s
 
 
-def test_a_plan_that_grows_after_an_action_ends_the_fold(make_rig):
-    rig = make_rig()
-    rig.cell.steps_remaining = [1, 2]  # one step to go; after the action, two
+def test_the_fold_stops_when_its_action_budget_is_spent(make_rig):
+    rig = make_rig()  # extra_actions 1: the first plan's 1 step + 1
+    rig.cell.steps_remaining = [1, 2]  # one step to go; after the action, two, and it stays there
     rig.set_goal(goal_image())
 
     answer = rig.call(rig.fold_client)
 
     assert answer.success, answer.message
-    assert "1 step(s), final IoU" in answer.message
-    assert answer.message.endswith("stopped: plan_grew (2 step(s) planned after 1 action(s), 1 at the start)")
-    assert len(rig.cell.requests) == 1
+    assert "2 step(s), final IoU" in answer.message
+    assert answer.message.endswith("stopped: action_budget (2 action(s) executed: the first plan's 1 step(s) + 1 extra)")
+    assert len(rig.cell.requests) == 2
 
 
 def test_the_fold_stops_after_max_steps_and_on_the_goal_state_iou_is_one(make_rig):

@@ -21,6 +21,19 @@ def test_shipped_library_has_the_tiers():
         assert len(goal.folds) == goal.tier
 
 
+def test_validation_goals_are_the_evaluation_goals_mirrored():
+    # they choose the policy's settings, so none may be an evaluation goal's own fold sequence
+    evaluation, validation = GoalLibrary.load(), GoalLibrary.load("validation_goals.yaml")
+    assert set(validation.goals) == {f"{name}_mirrored" for name in evaluation.goals}
+    for name, goal in evaluation.goals.items():
+        mirrored = validation.get(f"{name}_mirrored")
+        assert mirrored.tier == goal.tier
+        assert mirrored.folds == tuple(Fold(pick=(1.0 - f.pick[0], f.pick[1]), place=(1.0 - f.place[0], f.place[1]))
+                                       for f in goal.folds)
+        assert mirrored.folds != goal.folds
+    assert validation.get("corner_in_mirrored").folds == (Fold(pick=(1.0, 0.0), place=(0.5, 0.5)),)
+
+
 def test_user_file_loads(tmp_path):
     path = write(tmp_path, {"format": 1, "goals": {"my_fold": {"tier": 1, "folds": [{"pick": [1, 1], "place": [0.5, 0.5]}]}}})
     assert GoalLibrary.load(path).get("my_fold").folds[0].pick == (1.0, 1.0)
