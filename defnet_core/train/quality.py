@@ -97,9 +97,11 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
     """One pass of ``predict(batch) -> flow`` over the ``input`` / ``flow`` / ``mask`` samples of a
     FlowDataset: ``epe``, the mean over the samples of the masked end-point error (px); and with
     ``actions_px`` (N, 4) pick u, v, place u, v of the samples in order, ``place``, the mean distance
-    (px) between pick + the predicted flow at the pick's pixel and the recorded place (else None)."""
+    (px) between pick + the predicted flow at the pick's pixel and the recorded place, and ``reach``,
+    the mean share of the recorded fold's length that the flow at the pick covers along the fold
+    (1: as far, below 1: the place falls short; folds shorter than 1 px left out) (else None)."""
     actions_px = None if actions_px is None else np.asarray(actions_px, dtype=np.float64)
-    total, count, place_errors = 0.0, 0, []
+    total, count, place_errors, reaches = 0.0, 0, [], []
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
         flow = predict(batch)
         total += float(masked_epe_loss(flow, batch["flow"], batch["mask"])) * len(batch["flow"])
@@ -109,9 +111,13 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
                 pick, place = actions_px[len(place_errors), :2], actions_px[len(place_errors), 2:]
                 u, v = np.clip(np.rint(pick).astype(int), 0, np.array(sample.shape[:0:-1]) - 1)
                 place_errors.append(float(np.linalg.norm(pick + sample[:, v, u] - place)))
+                fold = place - pick
+                if np.linalg.norm(fold) >= 1.0:
+                    reaches.append(float(sample[:, v, u] @ fold / (fold @ fold)))
     if actions_px is not None and len(place_errors) != len(actions_px):
         raise ValueError(f"{len(actions_px)} actions for {len(place_errors)} samples")
-    return {"epe": total / count, "place": float(np.mean(place_errors)) if actions_px is not None else None}
+    return {"epe": total / count, "place": float(np.mean(place_errors)) if actions_px is not None else None,
+            "reach": float(np.mean(reaches)) if reaches else None}
 
 
 def pick_error_summary(pred_uv, true_uv, within_px: float = PICK_WITHIN_PX) -> dict:
@@ -243,6 +249,7 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
         errors = flow_errors_px(predict, flows, actions_px, batch_size)
         figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]
+        figures[f"place_reach{suffix}"] = errors["reach"]
     picks = predicted_picks(picknet, PickDataset(val, augment_config=None), read_column(val_actions, "mask_before"), batch_size)
     figures.update(pick_error_summary(picks, actions_px[:, :2]))
 

@@ -34,8 +34,10 @@ def test_place_error_is_pick_plus_the_flow_at_the_pick_against_the_recorded_plac
     actions = [[4.2, 4.8, 7.2, 8.8],  # pick rounds to (4, 5): place (7.2, 8.8), right
                [4.0, 5.0, 7.0, 14.0],  # recorded place 5 px further in v than the flow says
                [30.0, 30.0, 30.0, 30.0]]  # outside the 20 px image: read at the corner pixel, flow 0
-    assert flow_errors_px(lambda batch: flow.expand(len(batch["input"]), -1, -1, -1), dataset, actions,
-                          batch_size=2)["place"] == pytest.approx(5 / 3)
+    errors = flow_errors_px(lambda batch: flow.expand(len(batch["input"]), -1, -1, -1), dataset, actions, batch_size=2)
+    assert errors["place"] == pytest.approx(5 / 3)
+    # reach along the fold: (3, 4) of (3, 4) is 1; of (3, 9) it is (9 + 36) / 90 = 0.5; the 0 px fold is left out
+    assert errors["reach"] == pytest.approx(0.75)
 
 
 def test_pick_error_summary_by_hand():
@@ -130,6 +132,7 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert figures["mask_threshold_m"] == THRESHOLD  # config/camera.yaml: 5 sigma + half a quantisation step
     assert figures["flownet_epe_px"] > 0 and figures["flownet_epe_px_decoded_goal"] > 0
     assert figures["place_error_px_mean"] >= 0 and figures["place_error_px_mean_decoded_goal"] >= 0
+    assert all(isinstance(figures[f"place_reach{suffix}"], float) for suffix in ("", "_decoded_goal", "_node_goal"))
     assert figures["flownet_epe_px_node_goal"] > 0 and figures["place_error_px_mean_node_goal"] >= 0
     assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
     assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
