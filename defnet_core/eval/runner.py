@@ -67,8 +67,7 @@ class EvalConfig:
                 f"max_steps must be None or an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.min_action_px, (int, float)) and math.isfinite(self.min_action_px)
                 and self.min_action_px >= 0, f"min_action_px must be a finite number >= 0, got {self.min_action_px!r}")
-        require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
-                and self.extra_actions >= 0, f"extra_actions must be an int >= 0, got {self.extra_actions!r}")
+        self.policy_config()  # extra_actions is the policy's setting: its own check, before any episode
 
     def policy_config(self):
         from defnet_core.policy import PolicyConfig

@@ -110,10 +110,10 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
             for sample in flow.double().numpy():
                 pick, place = actions_px[len(place_errors), :2], actions_px[len(place_errors), 2:]
                 u, v = np.clip(np.rint(pick).astype(int), 0, np.array(sample.shape[:0:-1]) - 1)
-                place_errors.append(float(np.linalg.norm(pick + sample[:, v, u] - place)))
-                fold = place - pick
+                at_pick, fold = sample[:, v, u], place - pick
+                place_errors.append(float(np.linalg.norm(pick + at_pick - place)))
                 if np.linalg.norm(fold) >= 1.0:
-                    reaches.append(float(sample[:, v, u] @ fold / (fold @ fold)))
+                    reaches.append(float(at_pick @ fold / (fold @ fold)))
     if actions_px is not None and len(place_errors) != len(actions_px):
         raise ValueError(f"{len(actions_px)} actions for {len(place_errors)} samples")
     return {"epe": total / count, "place": float(np.mean(place_errors)) if actions_px is not None else None,
