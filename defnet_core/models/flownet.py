@@ -121,22 +121,30 @@ class FlowNet(nn.Module):
         return F.interpolate(flow2, scale_factor=4, mode="bilinear", align_corners=False)
 
 
-def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, motion_weight_px: float = 0.0) -> torch.Tensor:
     """FabricFlowNet's masked end-point error: per image, the L2 norm of (gt - pred * mask) summed
     over pixels and divided by the number of mask pixels; averaged over the batch.
 
     pred, target: (B, 2, H, W) pixels; mask: (B, H, W) or (B, 1, H, W), 1 at visible particles
     (the ground truth is 0 off the mask, so those pixels add nothing). An image with an empty mask
-    has no defined error and is refused.
+    has no defined error and is refused. With ``motion_weight_px`` s > 0, each mask pixel's error
+    is weighted by 1 + |gt| / s and the sum divided by the weights' (a weighted mean): the grasped
+    corner, which moves furthest and sets the place (pick + flow at the pick), is a few of the
+    cloth's ~14 000 pixels, and weighed alike the regressed flow there falls short (BENCHMARKS.md).
     """
     if mask.dim() == 3:
         mask = mask.unsqueeze(1)
     if pred.shape != target.shape or pred.dim() != 4 or pred.shape[1] != 2 or mask.shape != (pred.shape[0], 1, *pred.shape[2:]):
         raise ValueError(f"pred {tuple(pred.shape)} and target {tuple(target.shape)} must be (B, 2, H, W) "
                          f"and mask {tuple(mask.shape)} (B, 1, H, W)")
+    if not math.isfinite(motion_weight_px) or motion_weight_px < 0:
+        raise ValueError(f"motion_weight_px must be finite and >= 0, got {motion_weight_px!r}")
     mask = mask.to(pred.dtype)
     counts = mask.flatten(1).sum(dim=1)
     if (counts == 0).any():
         raise ValueError(f"empty flow mask in batch item(s) {torch.nonzero(counts == 0).flatten().tolist()}")
     per_pixel = torch.linalg.vector_norm(target - pred * mask, dim=1)  # (B, H, W)
-    return (per_pixel.flatten(1).sum(dim=1) / counts).mean()
+    if motion_weight_px == 0:
+        return (per_pixel.flatten(1).sum(dim=1) / counts).mean()
+    weight = mask[:, 0] * (1 + torch.linalg.vector_norm(target, dim=1) / motion_weight_px)
+    return ((weight * per_pixel).flatten(1).sum(dim=1) / weight.flatten(1).sum(dim=1)).mean()

@@ -58,7 +58,7 @@ class FlowNetPart(Part):
         inputs = batch["input"]
         if self.vae is not None:
             inputs = self.with_decoded_goals(inputs, training)
-        return masked_epe_loss(model(inputs), batch["flow"], batch["mask"]), {}
+        return masked_epe_loss(model(inputs), batch["flow"], batch["mask"], self.config.motion_weight_px), {}
 
     @torch.no_grad()
     def with_decoded_goals(self, inputs: torch.Tensor, training: bool) -> torch.Tensor:

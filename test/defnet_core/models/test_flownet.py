@@ -34,6 +34,11 @@ def test_masked_epe_by_hand_on_2x2():
     assert float(two) == pytest.approx(1.5)
     with pytest.raises(ValueError, match="empty flow mask"):
         masked_epe_loss(pred, target, torch.zeros(1, 2, 2))
+    # weighted by 1 + |gt| / 5: 2 on the (3, 4) pixel, 1.2 on the (1, 0) one: (2 * 5 + 1.2 * 1) / 3.2
+    assert float(masked_epe_loss(pred, target, mask, motion_weight_px=5.0)) == pytest.approx(3.5)
+    assert float(masked_epe_loss(pred, target, mask, motion_weight_px=0.0)) == pytest.approx(3.0)
+    with pytest.raises(ValueError, match=r"motion_weight_px must be finite and >= 0, got -1\.0"):
+        masked_epe_loss(pred, target, mask, motion_weight_px=-1.0)
 
 
 def _translated_pair(size: int, shift: tuple[int, int]):

@@ -32,9 +32,11 @@ def test_a_user_file_merges_over_the_shipped_one_and_flags_win(tmp_path):
     assert load_part_config("vae", user).epochs == load_part_config("vae").epochs  # other sections untouched
 
 
-def test_a_decoded_goal_probability_outside_0_1_is_named():
+def test_flownet_loss_settings_out_of_range_are_named():
     with pytest.raises(ConfigError, match=r"decoded_goal_probability must be a number in \[0, 1\], got 1\.5"):
         FlowNetTrainConfig(decoded_goal_probability=1.5)
+    with pytest.raises(ConfigError, match=r"motion_weight_px must be a finite number >= 0 px \(0: every pixel alike\), got -2"):
+        FlowNetTrainConfig(motion_weight_px=-2)
 
 
 def test_unknown_keys_and_sections_are_named(tmp_path):

@@ -193,6 +193,21 @@ def test_flownet_sees_the_vaes_reconstruction_of_the_chosen_goals(trained_folder
     torch.testing.assert_close(inputs, flow_batch(tiny_data)["input"])  # the batch itself is not changed
 
 
+def test_flownet_training_loss_weights_pixels_by_their_motion_when_configured(tiny_data):
+    batch = flow_batch(tiny_data)
+    predicts_zero = lambda inputs: torch.zeros_like(batch["flow"])  # noqa: E731  the error is |gt| itself
+    settings = {"decoded_goal_probability": 0.0}
+    plain, _ = FlowNetPart(load_part_config("flownet", overrides=settings)).batch_loss(predicts_zero, batch, True)
+    weighted, _ = FlowNetPart(load_part_config("flownet", overrides={**settings, "motion_weight_px": 10.0})).batch_loss(
+        predicts_zero, batch, True)
+    speed = torch.linalg.vector_norm(batch["flow"], dim=1)
+    mask = batch["mask"].reshape(speed.shape).to(speed.dtype)
+    weight = mask * (1 + speed / 10.0)
+    torch.testing.assert_close(plain, ((speed * mask).flatten(1).sum(1) / mask.flatten(1).sum(1)).mean())
+    torch.testing.assert_close(weighted, ((weight * speed).flatten(1).sum(1) / weight.flatten(1).sum(1)).mean())
+    assert float(weighted) > float(plain)  # zero predicted everywhere: the fast pixels, weighed more, err more
+
+
 def test_flownet_on_decoded_goals_names_the_vae_it_learnt_from(trained_folder):
     # config/train.yaml decodes half the goals: the checkpoint's data names the VAE as well as the shards
     assert card(trained_folder)["flownet"]["data"]["fingerprint"].endswith(
