@@ -66,7 +66,7 @@ iim_coordinator:                # defnet_ros/iim_coordinator.py: /fold, /fold_ca
   ros__parameters:
     use_sim_time: false
     max_steps: 8                # IIM: most pick-and-places per fold (twice the largest goal tier)
-    extra_actions: 1            # IIM: a fold takes at most its first plan's steps + this many actions
+    extra_actions: 1            # IIM: a fold takes at most its first plan's steps + this many actions (a replan past them only if it fits)
     min_action_px: 10.0         # IIM: a shorter action ends the fold (observation px, 2.5 mm each; FabricFlowNet's 10)
     settle_s: 0.5               # an observation is fresh when stamped this long after the arm is home
     plan_timeout_s: 20.0        # node clock: plan info and action for a fresh observation

@@ -252,7 +252,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
     evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")
     evaluate.add_argument("--extra-actions", type=int, default=1,
-                          help="the IIM's action budget: the first plan's steps + this many (default 1)")
+                          help="the IIM's action budget: the first plan's steps + this many; once those steps are spent a "
+                               "replan is followed only if it fits in the rest (default 1)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

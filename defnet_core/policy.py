@@ -56,6 +56,7 @@ class ActionRejected(Exception):
 @dataclass(frozen=True)
 class PolicyConfig:
     min_action_px: float = 10.0  # FabricFlowNet drops actions shorter than 10 px (REFERENCE.md)
+    place_radius_px: float = 4.0  # FAM place: the largest flow within this of the pick (pick_and_place_from_flow)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
@@ -66,6 +67,9 @@ class PolicyConfig:
         require(isinstance(self.min_action_px, (int, float)) and not isinstance(self.min_action_px, bool)
                 and math.isfinite(self.min_action_px) and self.min_action_px >= 0,
                 f"min_action_px must be a finite number >= 0 px, got {self.min_action_px!r}")
+        require(isinstance(self.place_radius_px, (int, float)) and not isinstance(self.place_radius_px, bool)
+                and math.isfinite(self.place_radius_px) and self.place_radius_px >= 0,
+                f"place_radius_px must be a finite number >= 0 px, got {self.place_radius_px!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
@@ -298,7 +302,8 @@ class DeFNetPolicy:
         # PickNet learnt on ground-truth flow, zero off the cloth: mask the dense prediction (picknet.py)
         flow = self.flownet(pair)[0] * torch.from_numpy(cloth).to(self.device)
         logits = self.picknet(flow[None])[0, 0]
-        pick_place = pick_and_place_from_flow(flow, logits, cloth, self.config.min_action_px, self.picknet.config)
+        pick_place = pick_and_place_from_flow(flow, logits, cloth, self.config.min_action_px, self.picknet.config,
+                                              self.config.place_radius_px)
         return Action.from_pixels(pick_place.pick_uv, pick_place.place_uv, self.workspace, self.config.min_action_px)
 
     @torch.inference_mode()
@@ -377,12 +382,18 @@ def nearest_cloth_pixel(uv, cloth_mask: np.ndarray) -> np.ndarray:
 Proposer = Callable[[HeightMapObservation, PlanResult], Action]
 
 
-def over_budget(first_steps: int | None, actions: int, extra_actions: int) -> str | None:
-    """The detail of run_iim's ``action_budget`` stop when ``actions`` executed reach the episode's
-    first plan of ``first_steps`` plus ``extra_actions`` (None: no plan yet), else None."""
-    if first_steps is None or actions < first_steps + extra_actions:
+def over_budget(first_steps: int | None, actions: int, extra_actions: int, plan_steps: int) -> str | None:
+    """The detail of run_iim's ``action_budget`` stop, else None: once the episode's first plan of
+    ``first_steps`` is spent (``actions`` executed >= it; None: no plan yet), a plan of
+    ``plan_steps`` is followed only if it fits in what is left of the first plan's steps plus
+    ``extra_actions``."""
+    if first_steps is None or actions < first_steps:
         return None
-    return f"{actions} action(s) executed: the first plan's {first_steps} step(s) + {extra_actions} extra"
+    left = first_steps + extra_actions - actions
+    if plan_steps <= left:
+        return None
+    return (f"the plan's {plan_steps} step(s) do not fit in the {max(left, 0)} action(s) left of the budget "
+            f"(the first plan's {first_steps} step(s) + {extra_actions} extra; {actions} executed)")
 
 
 def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None = None, seed: int | None = None,
@@ -391,12 +402,16 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     act towards the plan's first sub-goal, execute, observe, repeat.
 
     Its stops: the plan is empty, the action is too short, ``max_steps`` actions, and one of ours,
-    ``action_budget``: as many actions as the episode's first plan had steps plus the config's
-    ``extra_actions`` (default 1). The IIM retries a fold that did not reach its node, and replans
-    one that went elsewhere; the budget ends an episode whose replans keep the towel on one node
-    (corrections of 10-20 px the roadmap does not resolve) or lead back through earlier states. It was
-    chosen by closed-loop runs on the validation goals (config/validation_goals.yaml, BENCHMARKS.md),
-    against no budget and against stopping at the first replan longer than the first plan.
+    ``action_budget`` (over_budget): the episode may spend as many actions as its first plan had
+    steps plus the config's ``extra_actions`` (default 1), and once the first plan's steps are spent
+    a replan is followed only if it fits in the actions left. The IIM retries a fold that did not
+    reach its node, and replans one that went elsewhere; the budget ends an episode whose replans keep
+    the towel on one node (corrections of 10-20 px the roadmap does not resolve) or lead back through
+    earlier states, and it does not start a path it cannot finish: after the planned folds a replan of
+    several steps means the towel lies off the roadmap's path (a short fold), and the first fold of
+    such a path, 40-100 px across a nearly folded towel, undoes more than it mends. It was chosen by
+    closed-loop runs on the validation goals (config/validation_goals.yaml, BENCHMARKS.md), against no
+    budget, a budget on the action count alone and stopping at the first replan longer than the first plan.
 
     ``propose(observation, plan)`` chooses the action (default: the FAM towards ``plan.subgoal(0)``;
     the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
@@ -417,7 +432,7 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
         episode.plans.append(plan)
         if plan.is_empty:
             return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
-        spent = over_budget(len(episode.plans[0]), len(episode.actions), policy.config.extra_actions)
+        spent = over_budget(len(episode.plans[0]), len(episode.actions), policy.config.extra_actions, len(plan))
         if spent:
             return episode.stop("action_budget", spent)
         action = propose(observation, plan)

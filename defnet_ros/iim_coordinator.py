@@ -4,9 +4,9 @@ The ROS counterpart of :func:`defnet_core.policy.run_iim`: each step takes a fre
 stamped after the arm is back home and the towel had ``settle_s`` to settle), the planner's answer
 for it (plan info + sub-goal) and the proposer's action for it, all matched by the observation's
 stamp, sends the action to ur5_driver and waits for its result; it stops when the plan is empty, the
-action is shorter than ``min_action_px``, after ``max_steps`` actions, or after as many actions as
-the fold's first plan had steps plus ``extra_actions`` (``action_budget``, see
-defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when
+action is shorter than ``min_action_px``, after ``max_steps`` actions, or when, the fold's first
+plan's steps spent, a replan does not fit in those steps plus ``extra_actions`` (``action_budget``,
+see defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when
 something fails (it then answers false with the reason).
 Interfaces (QoS in brackets):
 
@@ -136,7 +136,8 @@ class IimCoordinator(Node):
         super().__init__("iim_coordinator", **node_kwargs)
         self.max_steps = declare(self, "max_steps", 8, "IIM: most pick-and-places per fold", 1, 100)
         self.extra_actions = declare(self, "extra_actions", 1,
-                                     "IIM: a fold takes at most its first plan's steps + this many actions", 0, 100)
+                                     "IIM: a fold takes at most its first plan's steps + this many actions; past the "
+                                     "first plan's steps it follows a replan only if it fits", 0, 100)
         self.min_action_px = declare(self, "min_action_px", 10.0,
                                      "IIM: an action shorter than this (observation px) ends the fold", 0.0, 1000.0)
         self.settle_s = declare(self, "settle_s", 0.5,
@@ -312,7 +313,7 @@ class IimCoordinator(Node):
                     raise FoldAborted("plan_empty", info.message)
                 if not info.ok:
                     raise FoldAborted(info.outcome, f"fpm_planner: {info.message}")
-                spent = over_budget(first_plan, steps, self.extra_actions)
+                spent = over_budget(first_plan, steps, self.extra_actions, info.steps_remaining)
                 if spent:
                     raise FoldAborted("action_budget", spent)
                 if first_plan is None:

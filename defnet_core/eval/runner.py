@@ -279,6 +279,7 @@ def _check_run_settings(config: EvalConfig) -> None:
 
     settings = {"format": RUN_FORMAT, "seed": config.seed, "max_steps": config.max_steps,
                 "min_action_px": config.min_action_px, "extra_actions": config.extra_actions,
+                "place_radius_px": config.policy_config().place_radius_px,
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"

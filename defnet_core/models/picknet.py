@@ -141,12 +141,13 @@ class PickPlace:
     too_short: bool  # shorter than min_action_px: FabricFlowNet drops such actions; IIM stops on it
 
 
-def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, config: PickNetConfig | None = None) -> PickPlace:
+def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, config: PickNetConfig | None = None,
+                             place_radius_px: float = 0.0) -> PickPlace:
     """One action from a flow field and PickNet's logits (FabricFlowNet's get_action, single arm).
 
     flow: (2, H, W) pixels; logits: (G, G) or (1, G, G); cloth_mask: (H, W) bool. Pick = the heatmap's
-    peak (pick_from_logits), snapped to the nearest cloth pixel; place = pick + the flow at the flow pixel nearest
-    to the pick with a non-zero vector, clipped to the image. numpy arrays or tensors.
+    peak (pick_from_logits), snapped to the nearest cloth pixel; place = pick + flow_at_pick(flow,
+    pick, place_radius_px), clipped to the image. numpy arrays or tensors.
     PickNet learns on ground-truth flow, which is zero off the cloth: mask FlowNet's dense prediction
     with the current cloth mask before both PickNet and this function, as FabricFlowNet does.
     """
@@ -163,6 +164,8 @@ def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, con
         raise ValueError("flow contains NaN or infinite values")
     if not math.isfinite(min_action_px) or min_action_px < 0:
         raise ValueError(f"min_action_px must be finite and >= 0, got {min_action_px!r}")
+    if not math.isfinite(place_radius_px) or place_radius_px < 0:
+        raise ValueError(f"place_radius_px must be finite and >= 0, got {place_radius_px!r}")
     cloth = np.argwhere(mask)  # (N, 2) rows of (v, u)
     if cloth.size == 0:
         raise ValueError("cloth_mask is empty: no cloth pixel to pick")
@@ -171,13 +174,27 @@ def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, con
     v, u = cloth[np.argmin(((cloth - pick_guess[::-1]) ** 2).sum(axis=1))]
     pick = np.array([u, v])
 
-    moving = np.argwhere(np.any(flow != 0, axis=0))
-    if moving.size == 0:
+    if not np.any(flow):
         return PickPlace(pick_uv=pick, place_uv=pick.astype(np.float64), length_px=0.0, too_short=True)
-    fv, fu = moving[np.argmin(((moving - [v, u]) ** 2).sum(axis=1))]
-    place = np.clip(pick + flow[:, fv, fu], 0, w - 1)
+    place = np.clip(pick + flow_at_pick(flow, pick, place_radius_px), 0, w - 1)
     length = float(np.linalg.norm(place - pick))
     return PickPlace(pick_uv=pick, place_uv=place, length_px=length, too_short=length < min_action_px)
+
+
+def flow_at_pick(flow: np.ndarray, pick_uv, radius_px: float = 0.0) -> np.ndarray:
+    """The flow vector (2,) the FAM's place is read from, place = pick + it: the flow at the pixel
+    nearest to ``pick_uv`` (u, v) whose vector is non-zero (FabricFlowNet's), or with ``radius_px``
+    > 0 the largest flow within that distance of the pick, if one there is non-zero. The regressed
+    flow is smoothed around the grasped corner, which moves furthest: read at the pick alone it falls
+    short of long folds (BENCHMARKS.md, ``place_reach``). Zeros where no pixel moves. flow: (2, H, W)."""
+    moving = np.argwhere(np.any(flow != 0, axis=0))  # (N, 2) rows of (v, u)
+    if moving.size == 0:
+        return np.zeros(2)
+    distance2 = ((moving - [pick_uv[1], pick_uv[0]]) ** 2).sum(axis=1)
+    near = moving[distance2 <= radius_px ** 2]
+    fv, fu = (near[np.argmax((flow[:, near[:, 0], near[:, 1]] ** 2).sum(axis=0))] if len(near)
+              else moving[np.argmin(distance2)])
+    return flow[:, fv, fu]
 
 
 def _as_numpy(x, dtype) -> np.ndarray:

@@ -2,7 +2,8 @@
 
 - FlowNet: mean end-point error in pixels on the cloth pixels (the masked EPE of the loss, per
   action pair, averaged over the validation action pairs), no augmentation; and the place FlowNet
-  gives at the recorded pick (pick + flow there) against the recorded place, mean pixels. Both also
+  gives at the recorded pick, read as the policy reads it (PolicyConfig.place_radius_px,
+  models/picknet.py flow_at_pick), against the recorded place, mean pixels, and the reach. All also
   with the goal replaced by its VAE reconstruction (``_decoded_goal``) and by the decoded roadmap
   node nearest to its latent (``_node_goal``): the policy's intermediate sub-goals are decoded
   nodes (policy.py, train/flownet.py).
@@ -43,7 +44,8 @@ from defnet_core.lsr import NoPathError, Roadmap
 from defnet_core.metrics import mask_iou
 from defnet_core.models.checkpoint import load_model
 from defnet_core.models.flownet import masked_epe_loss
-from defnet_core.models.picknet import pick_and_place_from_flow
+from defnet_core.models.picknet import flow_at_pick, pick_and_place_from_flow
+from defnet_core.policy import PolicyConfig
 from defnet_core.train.encode import load_vae
 from defnet_core.train.flownet import check_image_size
 from defnet_core.train.loop import resolve_device
@@ -92,14 +94,17 @@ def episode_states(index: TransitionIndex) -> list[EpisodeStates]:
 
 
 @torch.no_grad()
-def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px=None,
-                   batch_size: int = 32) -> dict:
+@torch.no_grad()
+def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px=None, cloth_masks=None,
+                   place_radius_px: float = 0.0, batch_size: int = 32) -> dict:
     """One pass of ``predict(batch) -> flow`` over the ``input`` / ``flow`` / ``mask`` samples of a
     FlowDataset: ``epe``, the mean over the samples of the masked end-point error (px); and with
-    ``actions_px`` (N, 4) pick u, v, place u, v of the samples in order, ``place``, the mean distance
-    (px) between pick + the predicted flow at the pick's pixel and the recorded place, and ``reach``,
-    the mean share of the recorded fold's length that the flow at the pick covers along the fold
-    (1: as far, below 1: the place falls short; folds shorter than 1 px left out) (else None)."""
+    ``actions_px`` (N, 4) pick u, v, place u, v of the samples in order, the place the policy reads
+    at the recorded pick (the flow masked with ``cloth_masks`` (N, H, W) where given, as the policy
+    masks it, then picknet.flow_at_pick with ``place_radius_px``): ``place``, the mean distance (px)
+    between pick + that flow and the recorded place, and ``reach``, the mean share of the recorded
+    fold's length that flow covers along the fold (1: as far, below 1: the place falls short; folds
+    shorter than 1 px left out) (else None)."""
     actions_px = None if actions_px is None else np.asarray(actions_px, dtype=np.float64)
     total, count, place_errors, reaches = 0.0, 0, [], []
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
@@ -108,9 +113,11 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
         count += len(batch["flow"])
         if actions_px is not None:
             for sample in flow.double().numpy():
-                pick, place = actions_px[len(place_errors), :2], actions_px[len(place_errors), 2:]
-                u, v = np.clip(np.rint(pick).astype(int), 0, np.array(sample.shape[:0:-1]) - 1)
-                at_pick, fold = sample[:, v, u], place - pick
+                i = len(place_errors)
+                pick, place = actions_px[i, :2], actions_px[i, 2:]
+                if cloth_masks is not None:
+                    sample = sample * np.asarray(cloth_masks[i], dtype=bool)
+                at_pick, fold = flow_at_pick(sample, np.rint(pick).astype(int), place_radius_px), place - pick
                 place_errors.append(float(np.linalg.norm(pick + at_pick - place)))
                 if np.linalg.norm(fold) >= 1.0:
                     reaches.append(float(at_pick @ fold / (fold @ fold)))
@@ -233,7 +240,9 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                "mask_threshold_m": mask_threshold_m}
 
     flows = FlowDataset(val, augment_config=None)
-    actions_px = read_column(val_actions, "action_px")
+    actions_px, cloth_masks = read_column(val_actions, "action_px"), read_column(val_actions, "mask_before")
+    place_radius = PolicyConfig().place_radius_px  # the place as the shipped policy reads it
+    figures["place_radius_px"] = place_radius
     def node_goal(goals):
         nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]
         z = torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32, device=torch_device)
@@ -247,10 +256,10 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                 inputs = torch.stack([inputs[:, 0], goal(inputs[:, 1]).to(inputs.dtype)], dim=1)
             return flownet(inputs).cpu()
 
-        errors = flow_errors_px(predict, flows, actions_px, batch_size)
+        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, place_radius, batch_size)
         figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]
         figures[f"place_reach{suffix}"] = errors["reach"]
-    picks = predicted_picks(picknet, PickDataset(val, augment_config=None), read_column(val_actions, "mask_before"), batch_size)
+    picks = predicted_picks(picknet, PickDataset(val, augment_config=None), cloth_masks, batch_size)
     figures.update(pick_error_summary(picks, actions_px[:, :2]))
 
     @torch.no_grad()

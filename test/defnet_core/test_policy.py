@@ -16,7 +16,7 @@ from defnet_core.config import ConfigError
 from defnet_core.lsr import LSRConfig, Roadmap, build_roadmap
 from defnet_core.perception import HeightMapObservation
 from defnet_core.policy import (STOP_REASONS, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
-                                PolicyModelError, run_iim)
+                                PolicyModelError, over_budget, run_iim)
 from defnet_core.workspace import WorkspaceConfig
 from sim_bridge.cell import SimCell
 from sim_bridge.goals import GoalLibrary
@@ -184,24 +184,41 @@ class ScriptedEnv:
         self.executed.append((pick_xy, place_xy))
 
 
-def test_stop_action_budget_after_the_first_plans_steps_and_the_extra_actions(models, chain, states):
-    # one corner in -> (action) -> flat -> flat: the plan to two corners in has 1 step, then 2; the
-    # budget is 1 + extra_actions actions, whatever the replans say
+def test_over_budget_follows_a_replan_only_when_it_fits_in_the_actions_left():
+    assert over_budget(None, 0, 1, 3) is None  # no plan yet
+    assert over_budget(2, 1, 1, 4) is None  # within the first plan's steps a replan of any length is followed
+    assert over_budget(2, 2, 1, 1) is None  # the extra action on a one-step plan (a retry, or one fold more)
+    assert over_budget(2, 2, 1, 2) == ("the plan's 2 step(s) do not fit in the 1 action(s) left of the budget "
+                                       "(the first plan's 2 step(s) + 1 extra; 2 executed)")
+    assert over_budget(2, 3, 1, 1).startswith("the plan's 1 step(s) do not fit in the 0 action(s) left")
+    assert over_budget(1, 1, 0, 1).startswith("the plan's 1 step(s) do not fit in the 0 action(s) left")
+    assert over_budget(1, 1, 3, 3) is None and over_budget(1, 2, 3, 3).startswith("the plan's 3 step(s)")
+
+
+def test_stop_action_budget_when_the_replan_does_not_fit_in_the_extra_actions(models, chain, states):
+    # one corner in -> (action) -> flat: the plan to two corners in has 1 step, then 2, which does not
+    # fit in the 1 extra action
     env = ScriptedEnv([states[1], states[0]])
     episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
+    assert episode.stop_reason == "action_budget" and len(env.executed) == 1
+    assert [len(plan) for plan in episode.plans] == [1, 2]
+    assert episode.stop_detail == ("the plan's 2 step(s) do not fit in the 1 action(s) left of the budget "
+                                   "(the first plan's 1 step(s) + 1 extra; 1 executed)")
+    # one corner in -> one corner in: the one-step plan is retried once, with the extra action
+    env = ScriptedEnv([states[1]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
     assert episode.stop_reason == "action_budget" and len(env.executed) == 2
-    assert [len(plan) for plan in episode.plans] == [1, 2, 2]
-    assert episode.stop_detail == "2 action(s) executed: the first plan's 1 step(s) + 1 extra"
-    env = ScriptedEnv([states[1], states[0]])
+    assert [len(plan) for plan in episode.plans] == [1, 1, 1]
+    env = ScriptedEnv([states[1]])
     episode = run_iim(make_policy(models, chain, min_action_px=0.0, extra_actions=0), env, states[2], max_steps=5)
     assert episode.stop_reason == "action_budget" and len(env.executed) == 1
-    # an action that leaves the plan as long is retried within the budget: flat -> flat keeps 2 steps
+    # flat -> flat keeps 2 steps: with 3 extra actions they fit twice (2 + 2 executed), then max_steps
     env = ScriptedEnv([states[0]])
     episode = run_iim(make_policy(models, chain, min_action_px=0.0, extra_actions=3), env, states[2], max_steps=4)
     assert episode.stop_reason == "max_steps" and len(env.executed) == 4
     env = ScriptedEnv([states[0]])
     episode = run_iim(make_policy(models, chain, min_action_px=0.0), env, states[2], max_steps=5)
-    assert episode.stop_reason == "action_budget" and len(env.executed) == 3
+    assert episode.stop_reason == "action_budget" and len(env.executed) == 2
 
 
 def test_stop_no_path_between_roadmap_components(models, states, latents):
@@ -238,7 +255,7 @@ def test_seeded_path_choice_is_reproducible(models, diamond, states):
 
 
 def test_run_iim_restarts_the_draw_every_episode(models, diamond, states):
-    policy = make_policy(models, diamond, min_action_px=0.0, seed=5)
+    policy = make_policy(models, diamond, min_action_px=0.0, seed=5, extra_actions=2)  # 4 plans on a static towel
     paths = [[p.path for p in run_iim(policy, StaticEnv(states[0]), states[2], max_steps=4).plans] for _ in range(2)]
     assert paths[0] == paths[1] and len(paths[0]) == 4
     other = [p.path for p in run_iim(policy, StaticEnv(states[0]), states[2], max_steps=4, seed=6).plans]
@@ -281,6 +298,8 @@ def test_policy_config_is_validated():
         PolicyConfig(min_action_px=-1)
     with pytest.raises(ConfigError, match="max_steps must be an int >= 1, got 0"):
         PolicyConfig(max_steps=0)
+    with pytest.raises(ConfigError, match="place_radius_px must be a finite number >= 0 px, got -2"):
+        PolicyConfig(place_radius_px=-2)
     with pytest.raises(ConfigError, match="extra_actions must be an int >= 0, got -1"):
         PolicyConfig(extra_actions=-1)
     with pytest.raises(ConfigError, match="device must be 'cpu' or 'cuda"):

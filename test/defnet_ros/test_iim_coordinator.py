@@ -255,16 +255,17 @@ def test_the_fold_runs_until_the_plan_is_empty(make_rig):
         assert t.planning_s < t.step_s and t.observation_s <= t.step_s
 
 
-def test_the_fold_stops_when_its_action_budget_is_spent(make_rig):
-    rig = make_rig()  # extra_actions 1: the first plan's 1 step + 1
-    rig.cell.steps_remaining = [1, 2]  # one step to go; after the action, two, and it stays there
+def test_the_fold_stops_when_the_replan_does_not_fit_in_its_action_budget(make_rig):
+    rig = make_rig()  # extra_actions 1: a plan after the first plan's 1 step is followed if it has 1 step
+    rig.cell.steps_remaining = [1, 1, 2]  # one step to go; after the action still one (a retry); then two
     rig.set_goal(goal_image())
 
     answer = rig.call(rig.fold_client)
 
     assert answer.success, answer.message
     assert "2 step(s), final IoU" in answer.message
-    assert answer.message.endswith("stopped: action_budget (2 action(s) executed: the first plan's 1 step(s) + 1 extra)")
+    assert answer.message.endswith("stopped: action_budget (the plan's 2 step(s) do not fit in the 0 action(s) left "
+                                   "of the budget (the first plan's 1 step(s) + 1 extra; 2 executed))")
     assert len(rig.cell.requests) == 2
 
 

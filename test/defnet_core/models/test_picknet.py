@@ -84,6 +84,22 @@ def test_pick_snaps_to_cloth_and_place_uses_nearest_nonzero_flow_and_is_clipped(
     np.testing.assert_allclose(result.place_uv, [0.0, 104.0])
 
 
+def test_place_radius_reads_the_largest_flow_near_the_pick():
+    flow, mask = _translation_field(shift=(30.0, 0.0))
+    pick = pick_and_place_from_flow(flow, _logits_at(row=9, col=10), mask, min_action_px=10.0).pick_uv
+    u, v = pick
+    flow[:, v, u + 3] = [40.0, 0.0]  # 3 px from the pick: a corner's longer flow
+    flow[:, v, u + 6] = [90.0, 0.0]  # 6 px away
+    at_pick = pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0)
+    within_4 = pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0, place_radius_px=4.0)
+    within_6 = pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0, place_radius_px=6.0)
+    np.testing.assert_array_equal(within_4.pick_uv, pick)
+    np.testing.assert_allclose([at_pick.length_px, within_4.length_px, within_6.length_px], [30.0, 40.0, 90.0])
+    np.testing.assert_allclose(within_4.place_uv, pick + [40.0, 0.0])
+    with pytest.raises(ValueError, match="place_radius_px must be finite and >= 0, got -1"):
+        pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0, place_radius_px=-1)
+
+
 def test_short_actions_are_reported_and_bad_input_refused():
     flow, mask = _translation_field(shift=(3.0, 4.0))
     assert pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0).too_short

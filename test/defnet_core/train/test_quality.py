@@ -26,18 +26,28 @@ def test_a_perfect_flow_has_zero_end_point_error_and_a_3_4_offset_five(validatio
     assert flow_errors_px(lambda batch: batch["flow"] + offset * batch["mask"][:, None], dataset)["epe"] == pytest.approx(5.0)
 
 
-def test_place_error_is_pick_plus_the_flow_at_the_pick_against_the_recorded_place():
+def test_place_error_is_pick_plus_the_flow_the_policy_reads_against_the_recorded_place():
     dataset = [{"input": torch.zeros(2, 20, 20), "flow": torch.zeros(2, 20, 20), "mask": torch.ones(20, 20)}
-               for _ in range(3)]
+               for _ in range(2)]
     flow = torch.zeros(2, 20, 20)
-    flow[:, 5, 4] = torch.tensor([3.0, 4.0])  # at pixel (u 4, v 5) only
+    flow[:, 5, 4] = torch.tensor([3.0, 4.0])  # at pixel (u 4, v 5)
+    flow[:, 5, 6] = torch.tensor([6.0, 8.0])  # and 2 px to its right
     actions = [[4.2, 4.8, 7.2, 8.8],  # pick rounds to (4, 5): place (7.2, 8.8), right
-               [4.0, 5.0, 7.0, 14.0],  # recorded place 5 px further in v than the flow says
-               [30.0, 30.0, 30.0, 30.0]]  # outside the 20 px image: read at the corner pixel, flow 0
-    errors = flow_errors_px(lambda batch: flow.expand(len(batch["input"]), -1, -1, -1), dataset, actions, batch_size=2)
-    assert errors["place"] == pytest.approx(5 / 3)
-    # reach along the fold: (3, 4) of (3, 4) is 1; of (3, 9) it is (9 + 36) / 90 = 0.5; the 0 px fold is left out
+               [4.0, 5.0, 7.0, 14.0]]  # recorded place 5 px further in v than the flow at the pick says
+    predict = lambda batch: flow.expand(len(batch["input"]), -1, -1, -1)  # noqa: E731
+    errors = flow_errors_px(predict, dataset, actions, batch_size=1)
+    assert errors["place"] == pytest.approx(5 / 2)
+    # reach along the fold: (3, 4) of (3, 4) is 1; of (3, 9) it is (9 + 36) / 90 = 0.5
     assert errors["reach"] == pytest.approx(0.75)
+    # within 2 px of the pick the largest flow is (6, 8): places (10.2, 12.8) and (10, 13), 5 and
+    # sqrt(10) px off; reach 50 / 25 = 2 and 90 / 90 = 1
+    errors = flow_errors_px(predict, dataset, actions, place_radius_px=2.0)
+    assert errors["place"] == pytest.approx((5 + 10 ** 0.5) / 2) and errors["reach"] == pytest.approx(1.5)
+    # the cloth mask, as the policy applies it, hides the pixel on the right: the flow at the pick again
+    cloth = np.ones((2, 20, 20), bool)
+    cloth[:, 5, 6] = False
+    errors = flow_errors_px(predict, dataset, actions, cloth_masks=cloth, place_radius_px=2.0)
+    assert errors["place"] == pytest.approx(5 / 2) and errors["reach"] == pytest.approx(0.75)
 
 
 def test_pick_error_summary_by_hand():

@@ -262,9 +262,9 @@ def test_a_nan_loss_stops_training_naming_step_and_batch(tiny_data, tiny_config,
     calls = []
     real_loss = flownet_training.masked_epe_loss
 
-    def loss_turning_nan(pred, target, mask):
+    def loss_turning_nan(pred, target, mask, motion_weight_px):
         calls.append(1)
-        loss = real_loss(pred, target, mask)
+        loss = real_loss(pred, target, mask, motion_weight_px)
         return loss * float("nan") if len(calls) == 3 else loss
 
     monkeypatch.setattr(flownet_training, "masked_epe_loss", loss_turning_nan)
