@@ -75,7 +75,7 @@ def _eval(args) -> int:
                         model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
                         min_action_px=args.min_action_px, extra_actions=args.extra_actions,
-                        figures=not args.no_figures, **methods)
+                        place_radius_px=args.place_radius_px, figures=not args.no_figures, **methods)
     try:
         summary = run_eval(config)
     except (PolicyModelError, CheckpointError, RoadmapFileError) as exc:  # the model folder is unusable
@@ -254,6 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--extra-actions", type=int, default=1,
                           help="the IIM's action budget: the first plan's steps + this many; once those steps are spent a "
                                "replan is followed only if it fits in the rest (default 1)")
+    evaluate.add_argument("--place-radius-px", type=float, default=4.0,
+                          help="the FAM's place: the largest flow within this many px of the pick; 0: the flow "
+                               "at the pick, FabricFlowNet's (default 4)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

@@ -54,6 +54,7 @@ class EvalConfig:
     max_steps: int | None = None  # None: twice the goal's tier
     min_action_px: float = 10.0
     extra_actions: int = 1  # the IIM's action budget: first plan's steps + this (PolicyConfig)
+    place_radius_px: float = 4.0  # the FAM's place: the largest flow within this of the pick (PolicyConfig)
     figures: bool = True
 
     def __post_init__(self):
@@ -67,12 +68,13 @@ class EvalConfig:
                 f"max_steps must be None or an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.min_action_px, (int, float)) and math.isfinite(self.min_action_px)
                 and self.min_action_px >= 0, f"min_action_px must be a finite number >= 0, got {self.min_action_px!r}")
-        self.policy_config()  # extra_actions is the policy's setting: its own check, before any episode
+        self.policy_config()  # extra_actions, place_radius_px: the policy's settings, its own checks, before any episode
 
     def policy_config(self):
         from defnet_core.policy import PolicyConfig
 
-        return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions)
+        return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions,
+                            place_radius_px=self.place_radius_px)
 
     def steps_for(self, tier: int) -> int:
         return 2 * tier if self.max_steps is None else self.max_steps
@@ -279,7 +281,7 @@ def _check_run_settings(config: EvalConfig) -> None:
 
     settings = {"format": RUN_FORMAT, "seed": config.seed, "max_steps": config.max_steps,
                 "min_action_px": config.min_action_px, "extra_actions": config.extra_actions,
-                "place_radius_px": config.policy_config().place_radius_px,
+                "place_radius_px": config.place_radius_px,
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"
