@@ -55,7 +55,10 @@ def action_to_pose_array(action: Action, height: np.ndarray, layer_thickness_m: 
 class FamProposer(Node):
     def __init__(self, **node_kwargs):
         super().__init__("fam_proposer", **node_kwargs)
-        self.policy, self.workspace, _ = declare_policy(self)
+        place_radius_px = declare(self, "place_radius_px", 4.0,
+                                  "FAM: the place is the largest flow within this of the pick (observation px; "
+                                  "0: the flow at the pick, FabricFlowNet's)", 0.0, 50.0)
+        self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px)
         self.layer_thickness_m = declare(self, "layer_thickness_m", 0.008,
                                          "the place is this far above the surface under it: one cloth layer (m)",
                                          0.0, 0.05)

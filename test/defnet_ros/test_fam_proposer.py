@@ -62,6 +62,7 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
     msg = action_for(graph, 1)
 
     expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, folded)
+    assert graph.node.policy.config.place_radius_px == 4.0  # the shipped place rule
     assert msg.header.frame_id == "base_link" and len(msg.poses) == 2
     grasp, place = pose_array_to_points(msg)
     # the grasp on the towel's top (8 mm), the place one layer (8 mm) above the surface under it
@@ -70,6 +71,18 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
     np.testing.assert_allclose(grasp, [expected.pick_xy[0] + 0.45, expected.pick_xy[1], 0.008], atol=1e-6)
     np.testing.assert_allclose(place, [expected.place_xy[0] + 0.45, expected.place_xy[1], flat[qv, qu] + 0.008],
                                atol=1e-6)
+
+
+def test_the_place_rule_is_a_parameter(model_dir, towels):
+    flat, folded = towels
+    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("place_radius_px", value=0.0)]
+    graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
+    try:
+        assert graph.node.policy.config.place_radius_px == 0.0
+        expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0, place_radius_px=0.0)).act(flat, folded)
+        assert graph.node.policy.act(flat, folded).place_uv.tolist() == expected.place_uv.tolist()
+    finally:
+        graph.close()
 
 
 def test_a_sub_goal_before_its_observation_waits_for_it(graph, towels):
