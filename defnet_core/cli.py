@@ -187,7 +187,8 @@ def _quality(args) -> int:
     from defnet_core.train.quality import held_out_quality
 
     try:
-        figures = held_out_quality(args.model, args.data, batch_size=args.batch_size, device=args.device)
+        figures = held_out_quality(args.model, args.data, batch_size=args.batch_size, device=args.device,
+                                   place_radius_px=args.place_radius_px)
     except _training_errors() as exc:
         print(f"defnet quality: error: {exc}", file=sys.stderr)
         return 2
@@ -291,6 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
     quality.add_argument("--json", action="store_true", help="one JSON object on stdout")
     quality.add_argument("--batch-size", type=int, default=32)
     quality.add_argument("--device", default="cpu")
+    quality.add_argument("--place-radius-px", type=float, default=None,
+                         help="read the place as the largest flow within this of the pick (default: the policy's, 4)")
     quality.set_defaults(run=_quality)
     return parser
 

@@ -210,9 +210,12 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
 
 
 def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None, batch_size: int = 32,
-                     device: str = "cpu", seed: int = 0) -> dict:
+                     device: str = "cpu", seed: int = 0, place_radius_px: float | None = None) -> dict:
     """The figures of item 11 for the model folder ``model_dir`` on the validation split of ``data_dir``.
-    ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig)."""
+    ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig),
+    ``place_radius_px`` (the FAM's place rule) to the shipped policy's (PolicyConfig)."""
+    # the place as the policy reads it; PolicyConfig checks the value before any work
+    place_radius = PolicyConfig(**({} if place_radius_px is None else {"place_radius_px": place_radius_px})).place_radius_px
     if mask_threshold_m is None:
         from defnet_core.perception import KinectConfig
 
@@ -241,7 +244,6 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
     flows = FlowDataset(val, augment_config=None)
     actions_px, cloth_masks = read_column(val_actions, "action_px"), read_column(val_actions, "mask_before")
-    place_radius = PolicyConfig().place_radius_px  # the place as the shipped policy reads it
     figures["place_radius_px"] = place_radius
     def node_goal(goals):
         nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]

@@ -135,6 +135,13 @@ def test_episode_states_follow_the_action_pairs(validation):
         assert states.heights.shape == (states.n_folds + 1, 200, 200) and states.masks.dtype == bool
 
 
+def test_a_bad_place_radius_is_named_before_any_work(trained_folder, tiny_data, capsys):
+    from defnet_core.cli import main
+
+    assert main(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--place-radius-px", "-1"]) == 2
+    assert "place_radius_px must be a finite number >= 0 px, got -1.0" in capsys.readouterr().err
+
+
 def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validation):
     figures = held_out_quality(trained_folder, tiny_data)
     assert figures["data"]["val_episodes"] == len(np.unique(validation.episode))
@@ -145,6 +152,7 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert all(isinstance(figures[f"place_reach{suffix}"], float) for suffix in ("", "_decoded_goal", "_node_goal"))
     assert figures["flownet_epe_px_node_goal"] > 0 and figures["place_error_px_mean_node_goal"] >= 0
     assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
+    assert figures["place_radius_px"] == 4.0  # the place as the shipped policy reads it
     assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
     assert 0 <= figures["plan_length_right"] <= 1
     assert set(figures["plan_length_right_by_folds"]) <= {1, 2, 3, 4}
