@@ -94,7 +94,6 @@ def episode_states(index: TransitionIndex) -> list[EpisodeStates]:
 
 
 @torch.no_grad()
-@torch.no_grad()
 def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px=None, cloth_masks=None,
                    place_radius_px: float = 0.0, batch_size: int = 32) -> dict:
     """One pass of ``predict(batch) -> flow`` over the ``input`` / ``flow`` / ``mask`` samples of a
