@@ -253,8 +253,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
     evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")
     evaluate.add_argument("--extra-actions", type=int, default=1,
-                          help="the IIM's action budget: the first plan's steps + this many; once those steps are spent a "
-                               "replan is followed only if it fits in the rest (default 1)")
+                          help="the IIM's action budget: the first plan's steps + this many; once those steps "
+                               "are spent a replan is followed only if it fits in the rest (default 1)")
     evaluate.add_argument("--place-radius-px", type=float, default=4.0,
                           help="the FAM's place: the largest flow within this many px of the pick; 0: the flow "
                                "at the pick, FabricFlowNet's (default 4)")

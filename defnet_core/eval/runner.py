@@ -68,7 +68,7 @@ class EvalConfig:
                 f"max_steps must be None or an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.min_action_px, (int, float)) and math.isfinite(self.min_action_px)
                 and self.min_action_px >= 0, f"min_action_px must be a finite number >= 0, got {self.min_action_px!r}")
-        self.policy_config()  # extra_actions, place_radius_px: the policy's settings, its own checks, before any episode
+        self.policy_config()  # extra_actions, place_radius_px: the policy's own checks, before any episode
 
     def policy_config(self):
         from defnet_core.policy import PolicyConfig

@@ -121,7 +121,8 @@ class FlowNet(nn.Module):
         return F.interpolate(flow2, scale_factor=4, mode="bilinear", align_corners=False)
 
 
-def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor, motion_weight_px: float = 0.0) -> torch.Tensor:
+def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
+                    motion_weight_px: float = 0.0) -> torch.Tensor:
     """FabricFlowNet's masked end-point error: per image, the L2 norm of (gt - pred * mask) summed
     over pixels and divided by the number of mask pixels; averaged over the batch.
 

@@ -136,7 +136,8 @@ class FlowNetTrainConfig(TrainConfig):
                 f"decoded_goal_probability must be a number in [0, 1], got {self.decoded_goal_probability!r}")
         require(isinstance(self.motion_weight_px, (int, float)) and not isinstance(self.motion_weight_px, bool)
                 and math.isfinite(self.motion_weight_px) and self.motion_weight_px >= 0,
-                f"motion_weight_px must be a finite number >= 0 px (0: every pixel alike), got {self.motion_weight_px!r}")
+                f"motion_weight_px must be a finite number >= 0 px (0: every pixel alike), "
+                f"got {self.motion_weight_px!r}")
 
 
 @dataclass(frozen=True)
