@@ -32,7 +32,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from defnet_core.policy import Action, PolicyInputError
+from defnet_core.policy import Action, PolicyConfig, PolicyInputError
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, points_to_pose_array
 from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, OBSERVATION_TOPIC, RELIABLE,
@@ -55,7 +55,7 @@ def action_to_pose_array(action: Action, height: np.ndarray, layer_thickness_m: 
 class FamProposer(Node):
     def __init__(self, **node_kwargs):
         super().__init__("fam_proposer", **node_kwargs)
-        place_radius_px = declare(self, "place_radius_px", 4.0,
+        place_radius_px = declare(self, "place_radius_px", PolicyConfig.place_radius_px,
                                   "FAM: the place is the largest flow within this of the pick (observation px; "
                                   "0: the flow at the pick, FabricFlowNet's)", 0.0, 50.0)
         self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px)

@@ -59,7 +59,7 @@ from std_srvs.srv import Trigger
 
 from defnet_core.metrics import mask_iou
 from defnet_core.perception import KinectConfig
-from defnet_core.policy import IIM_STOPS, over_budget
+from defnet_core.policy import IIM_STOPS, PolicyConfig, over_budget
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
                                     pose_array_to_points)
@@ -135,7 +135,7 @@ class IimCoordinator(Node):
     def __init__(self, **node_kwargs):
         super().__init__("iim_coordinator", **node_kwargs)
         self.max_steps = declare(self, "max_steps", 8, "IIM: most pick-and-places per fold", 1, 100)
-        self.extra_actions = declare(self, "extra_actions", 1,
+        self.extra_actions = declare(self, "extra_actions", PolicyConfig.extra_actions,
                                      "IIM: a fold takes at most its first plan's steps + this many actions; past the "
                                      "first plan's steps it follows a replan only if it fits", 0, 100)
         self.min_action_px = declare(self, "min_action_px", 10.0,

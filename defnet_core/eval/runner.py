@@ -32,6 +32,7 @@ from defnet_core.baselines import METHODS, NEEDS_MODEL, Task, check_methods, run
 from defnet_core.config import ConfigError, require
 from defnet_core.models.checkpoint import atomic_write
 from defnet_core.perception import HeightMapObservation
+from defnet_core.policy import PolicyConfig
 
 log = logging.getLogger(__name__)
 RUN_FORMAT = 1
@@ -53,8 +54,8 @@ class EvalConfig:
     seed: int = 0
     max_steps: int | None = None  # None: twice the goal's tier
     min_action_px: float = 10.0
-    extra_actions: int = 1  # the IIM's action budget: first plan's steps + this (PolicyConfig)
-    place_radius_px: float = 4.0  # the FAM's place: the largest flow within this of the pick (PolicyConfig)
+    extra_actions: int = PolicyConfig.extra_actions  # the IIM's action budget: first plan's steps + this
+    place_radius_px: float = PolicyConfig.place_radius_px  # the FAM's place: the largest flow within this of the pick
     figures: bool = True
 
     def __post_init__(self):
@@ -70,9 +71,7 @@ class EvalConfig:
                 and self.min_action_px >= 0, f"min_action_px must be a finite number >= 0, got {self.min_action_px!r}")
         self.policy_config()  # extra_actions, place_radius_px: the policy's own checks, before any episode
 
-    def policy_config(self):
-        from defnet_core.policy import PolicyConfig
-
+    def policy_config(self) -> PolicyConfig:
         return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions,
                             place_radius_px=self.place_radius_px)
 

@@ -214,8 +214,8 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
     ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig),
     ``place_radius_px`` (the FAM's place rule) to the shipped policy's (PolicyConfig)."""
     # the place as the policy reads it; PolicyConfig checks the value before any work
-    policy = PolicyConfig() if place_radius_px is None else PolicyConfig(place_radius_px=place_radius_px)
-    place_radius = policy.place_radius_px
+    place_radius = (PolicyConfig.place_radius_px if place_radius_px is None
+                    else PolicyConfig(place_radius_px=place_radius_px).place_radius_px)
     if mask_threshold_m is None:
         from defnet_core.perception import KinectConfig
 
