@@ -75,7 +75,8 @@ def _eval(args) -> int:
                         model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
                         min_action_px=args.min_action_px, extra_actions=args.extra_actions,
-                        place_radius_px=args.place_radius_px, figures=not args.no_figures, **methods)
+                        place_radius_px=args.place_radius_px, place_gain=args.place_gain,
+                        figures=not args.no_figures, **methods)
     try:
         summary = run_eval(config)
     except (PolicyModelError, CheckpointError, RoadmapFileError) as exc:  # the model folder is unusable
@@ -188,7 +189,7 @@ def _quality(args) -> int:
 
     try:
         figures = held_out_quality(args.model, args.data, batch_size=args.batch_size, device=args.device,
-                                   place_radius_px=args.place_radius_px)
+                                   place_radius_px=args.place_radius_px, place_gain=args.place_gain)
     except _training_errors() as exc:
         print(f"defnet quality: error: {exc}", file=sys.stderr)
         return 2
@@ -258,6 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--place-radius-px", type=float, default=4.0,
                           help="the FAM's place: the largest flow within this many px of the pick; 0: the flow "
                                "at the pick, FabricFlowNet's (default 4)")
+    evaluate.add_argument("--place-gain", type=float, default=1.0,
+                          help="the FAM's place: pick + this times the flow read there (default 1)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",
@@ -294,6 +297,8 @@ def build_parser() -> argparse.ArgumentParser:
     quality.add_argument("--device", default="cpu")
     quality.add_argument("--place-radius-px", type=float, default=None,
                          help="read the place as the largest flow within this of the pick (default: the policy's, 4)")
+    quality.add_argument("--place-gain", type=float, default=None,
+                         help="scale the flow read there by this (default: the policy's, 1)")
     quality.set_defaults(run=_quality)
     return parser
 

@@ -57,6 +57,7 @@ class ActionRejected(Exception):
 class PolicyConfig:
     min_action_px: float = 10.0  # FabricFlowNet drops actions shorter than 10 px (REFERENCE.md)
     place_radius_px: float = 4.0  # FAM place: the largest flow within this of the pick (pick_and_place_from_flow)
+    place_gain: float = 1.0  # FAM place: pick + this times the flow read there (pick_and_place_from_flow)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
@@ -70,6 +71,9 @@ class PolicyConfig:
         require(isinstance(self.place_radius_px, (int, float)) and not isinstance(self.place_radius_px, bool)
                 and math.isfinite(self.place_radius_px) and self.place_radius_px >= 0,
                 f"place_radius_px must be a finite number >= 0 px, got {self.place_radius_px!r}")
+        require(isinstance(self.place_gain, (int, float)) and not isinstance(self.place_gain, bool)
+                and math.isfinite(self.place_gain) and self.place_gain > 0,
+                f"place_gain must be a finite number > 0, got {self.place_gain!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
@@ -303,7 +307,7 @@ class DeFNetPolicy:
         flow = self.flownet(pair)[0] * torch.from_numpy(cloth).to(self.device)
         logits = self.picknet(flow[None])[0, 0]
         pick_place = pick_and_place_from_flow(flow, logits, cloth, self.config.min_action_px, self.picknet.config,
-                                              self.config.place_radius_px)
+                                              self.config.place_radius_px, self.config.place_gain)
         return Action.from_pixels(pick_place.pick_uv, pick_place.place_uv, self.workspace, self.config.min_action_px)
 
     @torch.inference_mode()

@@ -142,12 +142,12 @@ class PickPlace:
 
 
 def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, config: PickNetConfig | None = None,
-                             place_radius_px: float = 0.0) -> PickPlace:
+                             place_radius_px: float = 0.0, place_gain: float = 1.0) -> PickPlace:
     """One action from a flow field and PickNet's logits (FabricFlowNet's get_action, single arm).
 
     flow: (2, H, W) pixels; logits: (G, G) or (1, G, G); cloth_mask: (H, W) bool. Pick = the heatmap's
-    peak (pick_from_logits), snapped to the nearest cloth pixel; place = pick + flow_at_pick(flow,
-    pick, place_radius_px), clipped to the image. numpy arrays or tensors.
+    peak (pick_from_logits), snapped to the nearest cloth pixel; place = pick + place_gain *
+    flow_at_pick(flow, pick, place_radius_px), clipped to the image. numpy arrays or tensors.
     PickNet learns on ground-truth flow, which is zero off the cloth: mask FlowNet's dense prediction
     with the current cloth mask before both PickNet and this function, as FabricFlowNet does.
     """
@@ -166,6 +166,8 @@ def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, con
         raise ValueError(f"min_action_px must be finite and >= 0, got {min_action_px!r}")
     if not math.isfinite(place_radius_px) or place_radius_px < 0:
         raise ValueError(f"place_radius_px must be finite and >= 0, got {place_radius_px!r}")
+    if not math.isfinite(place_gain) or place_gain <= 0:
+        raise ValueError(f"place_gain must be finite and > 0, got {place_gain!r}")
     cloth = np.argwhere(mask)  # (N, 2) rows of (v, u)
     if cloth.size == 0:
         raise ValueError("cloth_mask is empty: no cloth pixel to pick")
@@ -176,7 +178,7 @@ def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, con
 
     if not np.any(flow):
         return PickPlace(pick_uv=pick, place_uv=pick.astype(np.float64), length_px=0.0, too_short=True)
-    place = np.clip(pick + flow_at_pick(flow, pick, place_radius_px), 0, w - 1)
+    place = np.clip(pick + place_gain * flow_at_pick(flow, pick, place_radius_px), 0, w - 1)
     length = float(np.linalg.norm(place - pick))
     return PickPlace(pick_uv=pick, place_uv=place, length_px=length, too_short=length < min_action_px)
 

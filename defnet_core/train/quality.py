@@ -3,10 +3,10 @@
 - FlowNet: mean end-point error in pixels on the cloth pixels (the masked EPE of the loss, per
   action pair, averaged over the validation action pairs), no augmentation; and the place FlowNet
   gives at the recorded pick, read as the policy reads it (PolicyConfig.place_radius_px,
-  models/picknet.py flow_at_pick), against the recorded place, mean pixels, and the reach. All also
-  with the goal replaced by its VAE reconstruction (``_decoded_goal``) and by the decoded roadmap
-  node nearest to its latent (``_node_goal``): the policy's intermediate sub-goals are decoded
-  nodes (policy.py, train/flownet.py).
+  models/picknet.py flow_at_pick, times PolicyConfig.place_gain), against the recorded place,
+  mean pixels, and the reach. All also with the goal replaced by its VAE reconstruction
+  (``_decoded_goal``) and by the decoded roadmap node nearest to its latent (``_node_goal``): the
+  policy's intermediate sub-goals are decoded nodes (policy.py, train/flownet.py).
 - PickNet: on the ground-truth flow, the pick as the policy takes it (the heatmap's peak snapped to
   the nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
   mean and median distance in pixels and the share within 10 px.
@@ -52,6 +52,7 @@ from defnet_core.train.loop import resolve_device
 from defnet_core.train.model_dir import ROADMAP_FILE, TrainingError, load_index, part_path, read_column, recorded_split
 
 PICK_WITHIN_PX = 10.0  # issue 3's target: picks within 10 px
+FOLD_QUADRANTS = ("up_left", "up_right", "down_left", "down_right")  # of a fold's image direction, up = -v
 
 
 @dataclass
@@ -95,17 +96,21 @@ def episode_states(index: TransitionIndex) -> list[EpisodeStates]:
 
 @torch.no_grad()
 def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, actions_px=None, cloth_masks=None,
-                   place_radius_px: float = 0.0, batch_size: int = 32) -> dict:
+                   place_radius_px: float = 0.0, batch_size: int = 32, place_gain: float = 1.0) -> dict:
     """One pass of ``predict(batch) -> flow`` over the ``input`` / ``flow`` / ``mask`` samples of a
     FlowDataset: ``epe``, the mean over the samples of the masked end-point error (px); and with
     ``actions_px`` (N, 4) pick u, v, place u, v of the samples in order, the place the policy reads
     at the recorded pick (the flow masked with ``cloth_masks`` (N, H, W) where given, as the policy
-    masks it, then picknet.flow_at_pick with ``place_radius_px``): ``place``, the mean distance (px)
-    between pick + that flow and the recorded place, and ``reach``, the mean share of the recorded
-    fold's length that flow covers along the fold (1: as far, below 1: the place falls short; folds
-    shorter than 1 px left out) (else None)."""
+    masks it, then picknet.flow_at_pick with ``place_radius_px``, times ``place_gain``): ``place``,
+    the mean distance (px) between pick + that flow and the recorded place, and ``reach``, the mean
+    share of the recorded fold's length that flow covers along the fold (1: as far, below 1: the
+    place falls short; folds shorter than 1 px left out), and ``reach_by_direction``, the same mean
+    per quadrant of the fold's image direction (``up_left`` .. ``down_right``; up = v decreasing)
+    (else None). A FlowNet that learnt a direction of its own shows there; the validation goals
+    mirror the evaluation's, so such a bias moves the two apart (BENCHMARKS.md, "Place gain and
+    the FlowNet's direction")."""
     actions_px = None if actions_px is None else np.asarray(actions_px, dtype=np.float64)
-    total, count, place_errors, reaches = 0.0, 0, [], []
+    total, count, place_errors, reaches, quadrants = 0.0, 0, [], [], []
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
         flow = predict(batch)
         total += float(masked_epe_loss(flow, batch["flow"], batch["mask"])) * len(batch["flow"])
@@ -116,14 +121,18 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
                 pick, place = actions_px[i, :2], actions_px[i, 2:]
                 if cloth_masks is not None:
                     sample = sample * np.asarray(cloth_masks[i], dtype=bool)
-                at_pick, fold = flow_at_pick(sample, np.rint(pick).astype(int), place_radius_px), place - pick
+                at_pick = place_gain * flow_at_pick(sample, np.rint(pick).astype(int), place_radius_px)
+                fold = place - pick
                 place_errors.append(float(np.linalg.norm(pick + at_pick - place)))
                 if np.linalg.norm(fold) >= 1.0:
                     reaches.append(float(at_pick @ fold / (fold @ fold)))
+                    quadrants.append(("up" if fold[1] < 0 else "down") + ("_left" if fold[0] < 0 else "_right"))
     if actions_px is not None and len(place_errors) != len(actions_px):
         raise ValueError(f"{len(actions_px)} actions for {len(place_errors)} samples")
     return {"epe": total / count, "place": float(np.mean(place_errors)) if actions_px is not None else None,
-            "reach": float(np.mean(reaches)) if reaches else None}
+            "reach": float(np.mean(reaches)) if reaches else None,
+            "reach_by_direction": {quadrant: float(np.mean([r for r, q in zip(reaches, quadrants) if q == quadrant]))
+                                   for quadrant in FOLD_QUADRANTS if quadrant in quadrants} if reaches else None}
 
 
 def pick_error_summary(pred_uv, true_uv, within_px: float = PICK_WITHIN_PX) -> dict:
@@ -209,13 +218,15 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
 
 
 def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None, batch_size: int = 32,
-                     device: str = "cpu", seed: int = 0, place_radius_px: float | None = None) -> dict:
+                     device: str = "cpu", seed: int = 0, place_radius_px: float | None = None,
+                     place_gain: float | None = None) -> dict:
     """The figures of item 11 for the model folder ``model_dir`` on the validation split of ``data_dir``.
     ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig),
-    ``place_radius_px`` (the FAM's place rule) to the shipped policy's (PolicyConfig)."""
-    # the place as the policy reads it; PolicyConfig checks the value before any work
-    place_radius = (PolicyConfig.place_radius_px if place_radius_px is None
-                    else PolicyConfig(place_radius_px=place_radius_px).place_radius_px)
+    ``place_radius_px`` and ``place_gain`` (the FAM's place rule) to the shipped policy's (PolicyConfig)."""
+    # the place as the policy reads it; PolicyConfig checks the values before any work
+    checked = PolicyConfig(place_radius_px=PolicyConfig.place_radius_px if place_radius_px is None else place_radius_px,
+                           place_gain=PolicyConfig.place_gain if place_gain is None else place_gain)
+    place_radius, gain = checked.place_radius_px, checked.place_gain
     if mask_threshold_m is None:
         from defnet_core.perception import KinectConfig
 
@@ -244,7 +255,7 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
     flows = FlowDataset(val, augment_config=None)
     actions_px, cloth_masks = read_column(val_actions, "action_px"), read_column(val_actions, "mask_before")
-    figures["place_radius_px"] = place_radius
+    figures["place_radius_px"], figures["place_gain"] = place_radius, gain
     def node_goal(goals):
         nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]
         z = torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32, device=torch_device)
@@ -258,9 +269,10 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                 inputs = torch.stack([inputs[:, 0], goal(inputs[:, 1]).to(inputs.dtype)], dim=1)
             return flownet(inputs).cpu()
 
-        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, place_radius, batch_size)
+        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, place_radius, batch_size, gain)
         figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]
         figures[f"place_reach{suffix}"] = errors["reach"]
+        figures[f"place_reach_by_direction{suffix}"] = errors["reach_by_direction"]
     picks = predicted_picks(picknet, PickDataset(val, augment_config=None), cloth_masks, batch_size)
     figures.update(pick_error_summary(picks, actions_px[:, :2]))
 

@@ -105,6 +105,15 @@ def test_act_gives_a_pick_on_the_cloth_in_pixels_and_table_metres(models, chain,
     assert np.all((action.place_uv >= 0) & (action.place_uv <= 199))
 
 
+def test_act_scales_the_flow_read_at_the_pick_by_the_place_gain(models, chain, states):
+    plain = make_policy(models, chain, min_action_px=0.0).act(states[0], states[1].height)
+    action = make_policy(models, chain, min_action_px=0.0, place_gain=1.5).act(states[0], states[1].height)
+    np.testing.assert_array_equal(action.pick_uv, plain.pick_uv)
+    np.testing.assert_allclose(action.place_uv - action.pick_uv, 1.5 * (plain.place_uv - plain.pick_uv))
+    with pytest.raises(ConfigError, match="place_gain must be a finite number > 0, got 0"):
+        PolicyConfig(place_gain=0)
+
+
 class RecordingEnv:
     """The simulated cell, noting what it was asked to execute."""
 

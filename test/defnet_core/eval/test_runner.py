@@ -105,7 +105,10 @@ def test_eval_runs_reports_and_resumes(tmp_path, goals_file, model_dir):
         run_eval(config(out, goals_file, model_dir, seed=1), progress=False)
     with pytest.raises(EvalError, match="holds a run with other settings \\(place_radius_px\\)"):
         run_eval(config(out, goals_file, model_dir, place_radius_px=0.0), progress=False)
-    assert json.loads((out / "run.json").read_text())["place_radius_px"] == 4.0
+    with pytest.raises(EvalError, match="holds a run with other settings \\(place_gain\\)"):
+        run_eval(config(out, goals_file, model_dir, place_gain=1.1), progress=False)
+    stored = json.loads((out / "run.json").read_text())
+    assert stored["place_radius_px"] == 4.0 and stored["place_gain"] == 1.0
 
 
 def test_a_failing_episode_is_recorded_and_the_rest_go_on(tmp_path, goals_file, model_dir, monkeypatch):
@@ -140,6 +143,8 @@ def test_the_cli_runs_worker_processes(tmp_path, goals_file, capsys):
 def test_bad_requests_are_clear_errors(tmp_path, goals_file, capsys):
     with pytest.raises(ConfigError, match="place_radius_px must be a finite number >= 0 px, got -1.0"):
         config(tmp_path / "r", goals_file, tmp_path, place_radius_px=-1.0)
+    with pytest.raises(ConfigError, match="place_gain must be a finite number > 0, got 0.0"):
+        config(tmp_path / "r", goals_file, tmp_path, place_gain=0.0)
     assert main(["eval", "--methods", "defnet,dfnet", "--out", str(tmp_path / "a")]) == 2
     assert "unknown method(s) ['dfnet']; known: defnet, defnet_no_iim, ffn_no_subgoals, lsr_apm, oracle, random" \
         in capsys.readouterr().err

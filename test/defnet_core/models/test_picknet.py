@@ -100,6 +100,18 @@ def test_place_radius_reads_the_largest_flow_near_the_pick():
         pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0, place_radius_px=-1)
 
 
+def test_place_gain_scales_the_flow_read_at_the_pick():
+    flow, mask = _translation_field(shift=(30.0, -20.0))
+    plain = pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0)
+    scaled = pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0, place_gain=1.1)
+    np.testing.assert_array_equal(scaled.pick_uv, plain.pick_uv)
+    np.testing.assert_allclose(scaled.place_uv - scaled.pick_uv, [33.0, -22.0])  # 1.1 x (30, -20)
+    assert scaled.length_px == pytest.approx(1.1 * np.hypot(30, 20))
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError, match="place_gain must be finite and > 0"):
+            pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0, place_gain=bad)
+
+
 def test_short_actions_are_reported_and_bad_input_refused():
     flow, mask = _translation_field(shift=(3.0, 4.0))
     assert pick_and_place_from_flow(flow, _logits_at(9, 10), mask, min_action_px=10.0).too_short

@@ -39,6 +39,11 @@ def test_place_error_is_pick_plus_the_flow_the_policy_reads_against_the_recorded
     assert errors["place"] == pytest.approx(5 / 2)
     # reach along the fold: (3, 4) of (3, 4) is 1; of (3, 9) it is (9 + 36) / 90 = 0.5
     assert errors["reach"] == pytest.approx(0.75)
+    # both folds go right and down the image (+u, +v)
+    assert errors["reach_by_direction"] == pytest.approx({"down_right": 0.75})
+    # a fold up and left, (-3, -4) from the same pick, against the flow (3, 4): reach -1
+    up_left = flow_errors_px(predict, dataset, [[4.0, 5.0, 7.0, 9.0], [4.0, 5.0, 1.0, 1.0]])
+    assert up_left["reach_by_direction"] == pytest.approx({"down_right": 1.0, "up_left": -1.0})
     # within 2 px of the pick the largest flow is (6, 8): places (10.2, 12.8) and (10, 13), 5 and
     # sqrt(10) px off; reach 50 / 25 = 2 and 90 / 90 = 1
     errors = flow_errors_px(predict, dataset, actions, place_radius_px=2.0)
@@ -48,6 +53,9 @@ def test_place_error_is_pick_plus_the_flow_the_policy_reads_against_the_recorded
     cloth[:, 5, 6] = False
     errors = flow_errors_px(predict, dataset, actions, cloth_masks=cloth, place_radius_px=2.0)
     assert errors["place"] == pytest.approx(5 / 2) and errors["reach"] == pytest.approx(0.75)
+    # the place gain scales the flow read: 2 x (3, 4) = (6, 8), places (10.2, 12.8) and (10, 13) again
+    errors = flow_errors_px(predict, dataset, actions, place_gain=2.0)
+    assert errors["place"] == pytest.approx((5 + 10 ** 0.5) / 2) and errors["reach"] == pytest.approx(1.5)
 
 
 def test_pick_error_summary_by_hand():
@@ -140,6 +148,8 @@ def test_a_bad_place_radius_is_named_before_any_work(trained_folder, tiny_data, 
 
     assert main(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--place-radius-px", "-1"]) == 2
     assert "place_radius_px must be a finite number >= 0 px, got -1.0" in capsys.readouterr().err
+    assert main(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--place-gain", "0"]) == 2
+    assert "place_gain must be a finite number > 0, got 0.0" in capsys.readouterr().err
 
 
 def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validation):
@@ -153,6 +163,7 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert figures["flownet_epe_px_node_goal"] > 0 and figures["place_error_px_mean_node_goal"] >= 0
     assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
     assert figures["place_radius_px"] == 4.0  # the place as the shipped policy reads it
+    assert figures["place_gain"] == 1.0
     assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
     assert 0 <= figures["plan_length_right"] <= 1
     assert set(figures["plan_length_right_by_folds"]) <= {1, 2, 3, 4}
