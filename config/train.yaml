@@ -50,6 +50,7 @@ flownet:                 # FAM FlowNet, masked end-point error (FabricFlowNet: A
     probability: 0.9
     max_rotation_deg: 5.0
     max_shift_px: 5.0
+    dihedral: false      # true: also a random quarter turn and mirror; worse on the validation goals (BENCHMARKS.md)
   # half the training goals through the VAE, as the policy's decoded sub-goals are (train/flownet.py):
   # trained on observed goals alone, FlowNet's place at the pick was 24.6 px off for a decoded goal
   decoded_goal_probability: 0.5

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 
 from defnet_core.config import ConfigError
-from defnet_core.data.augment import AugmentConfig, FlowSample, apply_transform, augment, rigid_transform, sample_transform
+from defnet_core.data.augment import (AugmentConfig, FlowSample, apply_transform, augment, compose, mirror_transform,
+                                     rigid_transform, sample_transform)
 
 SIZE = 200
 
@@ -33,6 +34,19 @@ def test_quarter_turn_by_hand():
     assert sample.mask[50, 149] and turned.mask[50, 50] and turned.mask[149, 50]
     assert not turned.mask[49, 50] and not turned.mask[50, 150]
     np.testing.assert_allclose(turned.images[0][50, 50], sample.images[0][50, 149], atol=1e-5)
+
+
+def test_mirror_by_hand():
+    sample = translation_sample(shift=(8.0, 3.0))
+    mirrored = apply_transform(mirror_transform(SIZE), sample)
+    # u' = 199 - u: a move right (+u) becomes a move left, down (+v) stays down
+    np.testing.assert_allclose(mirrored.flow[mirrored.mask], np.tile([-8.0, 3.0], (mirrored.mask.sum(), 1)))
+    # the square's columns 50-149 map onto 149-50: the same columns; a pixel's value moves across
+    np.testing.assert_array_equal(mirrored.mask, sample.mask)
+    np.testing.assert_allclose(mirrored.images[0][60, 199 - 70], sample.images[0][60, 70], atol=1e-6)
+    # a quarter turn after the mirror: (8, 3) -> (-8, 3) -> (3, 8)
+    turned = apply_transform(compose(rigid_transform(90.0, (0.0, 0.0), SIZE), mirror_transform(SIZE)), sample)
+    np.testing.assert_allclose(turned.flow[turned.mask], np.tile([3.0, 8.0], (turned.mask.sum(), 1)), atol=1e-5)
 
 
 def test_warping_by_the_augmented_flow_matches_the_augmented_images():
@@ -84,6 +98,19 @@ def test_sampling_is_seeded_bounded_and_skips_with_probability_one_minus_p():
     assert augment(sample, np.random.default_rng(0), AugmentConfig(probability=0.0)) is sample
 
 
+def test_dihedral_sampling_draws_every_quarter_turn_and_mirror():
+    rng = np.random.default_rng(5)
+    linear = [m[:, :2] for m in (sample_transform(rng, AugmentConfig(probability=1.0, dihedral=True), SIZE)
+                                 for _ in range(400))]
+    # each is one of D4's 8 maps turned by at most 5 deg: round it to the element
+    elements = {tuple(np.rint(m).astype(int).ravel()) for m in linear}
+    assert len(elements) == 8
+    assert sum(np.linalg.det(m) < 0 for m in linear) in range(160, 241)  # mirrored about half the time
+    # without it, every map stays within 5 deg of the identity and keeps handedness
+    plain = [sample_transform(rng, AugmentConfig(probability=1.0), SIZE)[:, :2] for _ in range(100)]
+    assert all(np.linalg.det(m) > 0 and m[0, 0] > 0.99 for m in plain)
+
+
 def test_bad_config_names_the_field():
     with pytest.raises(ConfigError, match="probability"):
         AugmentConfig(probability=1.5)
@@ -91,3 +118,5 @@ def test_bad_config_names_the_field():
         AugmentConfig(max_rotation_deg=-1.0)
     with pytest.raises(ConfigError, match="max_shift_px"):
         AugmentConfig(max_shift_px=float("nan"))
+    with pytest.raises(ConfigError, match="dihedral must be a bool, got 'yes'"):
+        AugmentConfig(dihedral="yes")
