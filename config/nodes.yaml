@@ -60,6 +60,7 @@ fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-
     workspace_file: workspace.yaml
     camera_file: camera.yaml
     place_radius_px: 4.0        # FAM: place = pick + the largest flow within this of the pick (0: at the pick, FabricFlowNet's)
+    flip_average: true          # FAM: FlowNet averaged over the image's mirror flips (false: the network's own flow)
     layer_thickness_m: 0.008    # place height = surface under it + one layer (sim.yaml: two particle radii)
     buffer_size: 10             # observations (and unmatched sub-goals) kept by stamp
 

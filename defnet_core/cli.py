@@ -76,6 +76,7 @@ def _eval(args) -> int:
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
                         min_action_px=args.min_action_px, extra_actions=args.extra_actions,
                         place_radius_px=args.place_radius_px, place_gain=args.place_gain,
+                        flip_average=args.flip_average,
                         figures=not args.no_figures, **methods)
     try:
         summary = run_eval(config)
@@ -189,7 +190,8 @@ def _quality(args) -> int:
 
     try:
         figures = held_out_quality(args.model, args.data, batch_size=args.batch_size, device=args.device,
-                                   place_radius_px=args.place_radius_px, place_gain=args.place_gain)
+                                   place_radius_px=args.place_radius_px, place_gain=args.place_gain,
+                                   flip_average=args.flip_average)
     except _training_errors() as exc:
         print(f"defnet quality: error: {exc}", file=sys.stderr)
         return 2
@@ -261,6 +263,9 @@ def build_parser() -> argparse.ArgumentParser:
                                "at the pick, FabricFlowNet's (default 4)")
     evaluate.add_argument("--place-gain", type=float, default=1.0,
                           help="the FAM's place: pick + this times the flow read there (default 1)")
+    evaluate.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=True,
+                          help="the FAM's flow: FlowNet averaged over the image's mirror flips (default on; "
+                               "--no-flip-average: the network's own flow, FabricFlowNet's)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",
@@ -299,6 +304,8 @@ def build_parser() -> argparse.ArgumentParser:
                          help="read the place as the largest flow within this of the pick (default: the policy's, 4)")
     quality.add_argument("--place-gain", type=float, default=None,
                          help="scale the flow read there by this (default: the policy's, 1)")
+    quality.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
+                         help="average FlowNet over the image's mirror flips (default: as the policy does, on)")
     quality.set_defaults(run=_quality)
     return parser
 

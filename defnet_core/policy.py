@@ -5,9 +5,11 @@
   plan G = <I_0 = I_start, I_1 ... I_{n-1}, I_n = I_goal> is the decoded intermediate nodes followed
   by the goal image itself (Sec. "Method overview": the start and goal states are combined with the
   planned intermediate states). Start node == goal node gives the empty plan.
-- FAM (``act``): FlowNet's flow from (current, sub-goal), masked with the current cloth mask,
-  PickNet's pick, place = pick + flow at the pick (defnet_core.models.picknet); the action in pixels
-  and in table-frame metres (defnet_core.workspace).
+- FAM (``act``): FlowNet's flow from (current, sub-goal), averaged over the image's mirror flips
+  (``flip_average``, models/flownet.py flip_averaged_flow: the towel folds alike in a mirrored
+  frame, the trained network not quite), masked with the current cloth mask, PickNet's pick,
+  place = pick + flow at the pick (defnet_core.models.picknet); the action in pixels and in
+  table-frame metres (defnet_core.workspace).
 - IIM (:func:`run_iim`): after every pick-and-place the new observation is the new start; it stops
   when the plan is empty, when the action is shorter than ``min_action_px`` (FabricFlowNet drops
   actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why.
@@ -30,6 +32,7 @@ import torch
 from defnet_core.config import require
 from defnet_core.lsr import NoPathError, Roadmap
 from defnet_core.models.checkpoint import load_model, save_checkpoint
+from defnet_core.models.flownet import flip_averaged_flow
 from defnet_core.models.picknet import pick_and_place_from_flow
 from defnet_core.perception import HeightMapObservation, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
@@ -58,6 +61,7 @@ class PolicyConfig:
     min_action_px: float = 10.0  # FabricFlowNet drops actions shorter than 10 px (REFERENCE.md)
     place_radius_px: float = 4.0  # FAM place: the largest flow within this of the pick (pick_and_place_from_flow)
     place_gain: float = 1.0  # FAM place: pick + this times the flow read there (pick_and_place_from_flow)
+    flip_average: bool = True  # FAM flow: FlowNet averaged over the image's mirror flips (flip_averaged_flow)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
@@ -74,6 +78,7 @@ class PolicyConfig:
         require(isinstance(self.place_gain, (int, float)) and not isinstance(self.place_gain, bool)
                 and math.isfinite(self.place_gain) and self.place_gain > 0,
                 f"place_gain must be a finite number > 0, got {self.place_gain!r}")
+        require(isinstance(self.flip_average, bool), f"flip_average must be a bool, got {self.flip_average!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
@@ -304,7 +309,8 @@ class DeFNetPolicy:
         target = self.height_map(subgoal, "subgoal")
         pair = torch.from_numpy(np.stack([current, target])[None]).to(self.device)
         # PickNet learnt on ground-truth flow, zero off the cloth: mask the dense prediction (picknet.py)
-        flow = self.flownet(pair)[0] * torch.from_numpy(cloth).to(self.device)
+        flow = (flip_averaged_flow(self.flownet, pair) if self.config.flip_average else self.flownet(pair))[0]
+        flow = flow * torch.from_numpy(cloth).to(self.device)
         logits = self.picknet(flow[None])[0, 0]
         pick_place = pick_and_place_from_flow(flow, logits, cloth, self.config.min_action_px, self.picknet.config,
                                               self.config.place_radius_px, self.config.place_gain)

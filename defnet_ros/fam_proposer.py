@@ -58,7 +58,10 @@ class FamProposer(Node):
         place_radius_px = declare(self, "place_radius_px", PolicyConfig.place_radius_px,
                                   "FAM: the place is the largest flow within this of the pick (observation px; "
                                   "0: the flow at the pick, FabricFlowNet's)", 0.0, 50.0)
-        self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px)
+        flip_average = declare(self, "flip_average", PolicyConfig.flip_average,
+                               "FAM: average FlowNet over the image's mirror flips (false: the network's own flow)")
+        self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px,
+                                                        flip_average=flip_average)
         self.layer_thickness_m = declare(self, "layer_thickness_m", 0.008,
                                          "the place is this far above the surface under it: one cloth layer (m)",
                                          0.0, 0.05)

@@ -157,12 +157,13 @@ class GoalDecoder:
         return height > self.mask_threshold_m
 
 
-def declare_policy(node, seed: int = 0, place_radius_px: float = PolicyConfig.place_radius_px
+def declare_policy(node, seed: int = 0, place_radius_px: float = PolicyConfig.place_radius_px,
+                   flip_average: bool = PolicyConfig.flip_average
                    ) -> tuple[DeFNetPolicy, WorkspaceConfig, KinectConfig]:
     """The parameters both model nodes (fpm_planner, fam_proposer) declare, and what they load.
-    ``seed`` seeds the draw among shortest paths (the planner's parameter), ``place_radius_px`` the
-    FAM's place rule (the proposer's). The action threshold is the coordinator's (the IIM's stop), so
-    the policy here keeps every action."""
+    ``seed`` seeds the draw among shortest paths (the planner's parameter), ``place_radius_px`` and
+    ``flip_average`` the FAM's flow and place rule (the proposer's). The action threshold is the
+    coordinator's (the IIM's stop), so the policy here keeps every action."""
     model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz "
                         "('': the shipped default model)")
     device = declare(node, "device", "cpu", "torch device, cpu or cuda[:N]")
@@ -175,7 +176,7 @@ def declare_policy(node, seed: int = 0, place_radius_px: float = PolicyConfig.pl
     model_dir = model_dir or default_model_dir()
     workspace, kinect = WorkspaceConfig.load(workspace_file), KinectConfig.load(camera_file)
     config = PolicyConfig(min_action_px=0.0, seed=seed, device=device, mask_threshold_m=kinect.mask_threshold_m,
-                          place_radius_px=place_radius_px)
+                          place_radius_px=place_radius_px, flip_average=flip_average)
     node.get_logger().info(f"model folder {model_dir}")
     return DeFNetPolicy.load(model_dir, config, workspace), workspace, kinect
 

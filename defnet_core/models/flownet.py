@@ -121,6 +121,29 @@ class FlowNet(nn.Module):
         return F.interpolate(flow2, scale_factor=4, mode="bilinear", align_corners=False)
 
 
+def flip_averaged_flow(flownet: nn.Module, pairs: torch.Tensor) -> torch.Tensor:
+    """``flownet(pairs)`` averaged over the image's mirror flips (the group D2: none, u, v, both).
+
+    A towel seen from above folds alike in a mirrored frame, so the flow of a mirrored pair is the
+    mirrored flow, its mirrored component negated. The trained FlowNet is not quite so: its place at
+    the pick falls shorter for folds going up the image than down (``defnet quality``,
+    ``place_reach_by_direction``). Each flipped pair goes through the network, its flow is flipped
+    back with the component along the flip negated, and the four are averaged: the result is
+    exactly equivariant under the flips, whatever the network learnt. (B, 2, H, W) -> (B, 2, H, W).
+    """
+    flips = ((), (3,), (2,), (2, 3))  # dims of (B, C, H, W): 3 flips u (columns), 2 flips v (rows)
+    batch = len(pairs)
+    flows = flownet(torch.cat([torch.flip(pairs, dims) if dims else pairs for dims in flips]))
+    total = torch.zeros_like(flows[:batch])
+    for i, dims in enumerate(flips):
+        flow = flows[i * batch:(i + 1) * batch]
+        flow = torch.flip(flow, dims) if dims else flow
+        sign = torch.tensor([-1.0 if 3 in dims else 1.0, -1.0 if 2 in dims else 1.0], dtype=flow.dtype,
+                            device=flow.device)
+        total = total + flow * sign.view(1, 2, 1, 1)
+    return total / len(flips)
+
+
 def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
                     motion_weight_px: float = 0.0) -> torch.Tensor:
     """FabricFlowNet's masked end-point error: per image, the L2 norm of (gt - pred * mask) summed

@@ -3,10 +3,11 @@
 - FlowNet: mean end-point error in pixels on the cloth pixels (the masked EPE of the loss, per
   action pair, averaged over the validation action pairs), no augmentation; and the place FlowNet
   gives at the recorded pick, read as the policy reads it (PolicyConfig.place_radius_px,
-  models/picknet.py flow_at_pick, times PolicyConfig.place_gain), against the recorded place,
-  mean pixels, and the reach. All also with the goal replaced by its VAE reconstruction
-  (``_decoded_goal``) and by the decoded roadmap node nearest to its latent (``_node_goal``): the
-  policy's intermediate sub-goals are decoded nodes (policy.py, train/flownet.py).
+  models/picknet.py flow_at_pick, times PolicyConfig.place_gain; the flow averaged over mirror
+  flips with PolicyConfig.flip_average), against the recorded place, mean pixels, and the reach.
+  All also with the goal replaced by its VAE reconstruction (``_decoded_goal``) and by the decoded
+  roadmap node nearest to its latent (``_node_goal``): the policy's intermediate sub-goals are
+  decoded nodes (policy.py, train/flownet.py).
 - PickNet: on the ground-truth flow, the pick as the policy takes it (the heatmap's peak snapped to
   the nearest cloth pixel, models/picknet.py pick_and_place_from_flow) against the recorded pick:
   mean and median distance in pixels and the share within 10 px.
@@ -43,7 +44,7 @@ from defnet_core.data.shards import ShardReader
 from defnet_core.lsr import NoPathError, Roadmap
 from defnet_core.metrics import mask_iou
 from defnet_core.models.checkpoint import load_model
-from defnet_core.models.flownet import masked_epe_loss
+from defnet_core.models.flownet import flip_averaged_flow, masked_epe_loss
 from defnet_core.models.picknet import flow_at_pick, pick_and_place_from_flow
 from defnet_core.policy import PolicyConfig
 from defnet_core.train.encode import load_vae
@@ -219,13 +220,15 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
 
 def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None, batch_size: int = 32,
                      device: str = "cpu", seed: int = 0, place_radius_px: float | None = None,
-                     place_gain: float | None = None) -> dict:
+                     place_gain: float | None = None, flip_average: bool | None = None) -> dict:
     """The figures of item 11 for the model folder ``model_dir`` on the validation split of ``data_dir``.
     ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig),
-    ``place_radius_px`` and ``place_gain`` (the FAM's place rule) to the shipped policy's (PolicyConfig)."""
+    ``place_radius_px``, ``place_gain`` and ``flip_average`` (the FAM's flow and place rule) to the
+    shipped policy's (PolicyConfig)."""
     # the place as the policy reads it; PolicyConfig checks the values before any work
     checked = PolicyConfig(place_radius_px=PolicyConfig.place_radius_px if place_radius_px is None else place_radius_px,
-                           place_gain=PolicyConfig.place_gain if place_gain is None else place_gain)
+                           place_gain=PolicyConfig.place_gain if place_gain is None else place_gain,
+                           flip_average=PolicyConfig.flip_average if flip_average is None else flip_average)
     place_radius, gain = checked.place_radius_px, checked.place_gain
     if mask_threshold_m is None:
         from defnet_core.perception import KinectConfig
@@ -256,6 +259,9 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
     flows = FlowDataset(val, augment_config=None)
     actions_px, cloth_masks = read_column(val_actions, "action_px"), read_column(val_actions, "mask_before")
     figures["place_radius_px"], figures["place_gain"] = place_radius, gain
+    figures["flip_average"] = checked.flip_average
+    flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if checked.flip_average else flownet
+
     def node_goal(goals):
         nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]
         z = torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32, device=torch_device)
@@ -267,7 +273,7 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
             inputs = batch["input"].to(torch_device)
             if goal is not None:
                 inputs = torch.stack([inputs[:, 0], goal(inputs[:, 1]).to(inputs.dtype)], dim=1)
-            return flownet(inputs).cpu()
+            return flow_of(inputs).cpu()
 
         errors = flow_errors_px(predict, flows, actions_px, cloth_masks, place_radius, batch_size, gain)
         figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]

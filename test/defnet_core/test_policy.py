@@ -14,6 +14,8 @@ import torch
 from defnet_core.bench_policy import random_models
 from defnet_core.config import ConfigError
 from defnet_core.lsr import LSRConfig, Roadmap, build_roadmap
+from defnet_core.models.flownet import flip_averaged_flow
+from defnet_core.models.picknet import flow_at_pick
 from defnet_core.perception import HeightMapObservation
 from defnet_core.policy import (STOP_REASONS, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
                                 PolicyModelError, over_budget, run_iim)
@@ -112,6 +114,19 @@ def test_act_scales_the_flow_read_at_the_pick_by_the_place_gain(models, chain, s
     np.testing.assert_allclose(action.place_uv - action.pick_uv, 1.5 * (plain.place_uv - plain.pick_uv))
     with pytest.raises(ConfigError, match="place_gain must be a finite number > 0, got 0"):
         PolicyConfig(place_gain=0)
+
+
+def test_act_with_flip_averaging_reads_the_mirror_averaged_flow(models, chain, states):
+    policy = make_policy(models, chain, min_action_px=0.0, flip_average=True)
+    action = policy.act(states[0], states[1].height)
+    pair = torch.from_numpy(np.stack([states[0].height, states[1].height])[None])
+    with torch.no_grad():
+        flow = (flip_averaged_flow(models["flownet"], pair)[0] * torch.from_numpy(states[0].mask > 0)).numpy()
+    u, v = action.pick_uv.astype(int)
+    # the place is read from that flow (the largest within 4 px of the pick, models/picknet.py)
+    np.testing.assert_allclose(action.place_uv - action.pick_uv, flow_at_pick(flow, (u, v), 4.0), atol=1e-4)
+    with pytest.raises(ConfigError, match="flip_average must be a bool, got 'yes'"):
+        PolicyConfig(flip_average="yes")
 
 
 class RecordingEnv:

@@ -35,8 +35,10 @@ def model_dir(tmp_path_factory):
 
 def test_the_demo_folds_through_the_graph_and_writes_its_figures(model_dir, tmp_path):
     lines = []
+    # a random network's flow averages out over the mirror flips (models/flownet.py): this test is
+    # about the graph, so the FAM reads the network's own flow
     figures = run_demo(model_dir, GOAL, seed=SEED, grid=GRID, out_dir=tmp_path, max_steps=1, say=lines.append,
-                       params=["iim_coordinator:min_action_px:=0.0"])
+                       params=["iim_coordinator:min_action_px:=0.0", "fam_proposer:flip_average:=false"])
 
     assert figures == json.loads((tmp_path / "demo.json").read_text())
     assert figures["success"], figures["answer"]

@@ -63,6 +63,7 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
 
     expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, folded)
     assert graph.node.policy.config.place_radius_px == 4.0  # the shipped place rule
+    assert graph.node.policy.config.flip_average
     assert msg.header.frame_id == "base_link" and len(msg.poses) == 2
     grasp, place = pose_array_to_points(msg)
     # the grasp on the towel's top (8 mm), the place one layer (8 mm) above the surface under it
@@ -75,11 +76,13 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
 
 def test_the_place_rule_is_a_parameter(model_dir, towels):
     flat, folded = towels
-    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("place_radius_px", value=0.0)]
+    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("place_radius_px", value=0.0),
+                 Parameter("flip_average", value=False)]
     graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
     try:
-        assert graph.node.policy.config.place_radius_px == 0.0
-        expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0, place_radius_px=0.0)).act(flat, folded)
+        assert graph.node.policy.config.place_radius_px == 0.0 and not graph.node.policy.config.flip_average
+        expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0, place_radius_px=0.0,
+                                                             flip_average=False)).act(flat, folded)
         assert graph.node.policy.act(flat, folded).place_uv.tolist() == expected.place_uv.tolist()
     finally:
         graph.close()

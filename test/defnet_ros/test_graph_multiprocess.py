@@ -104,7 +104,10 @@ class Graph(SimGraph):
             f"iim_coordinator:max_steps:={MAX_STEPS}", "iim_coordinator:min_action_px:=0.0",
             f"iim_coordinator:plan_timeout_s:={PLAN_TIMEOUT_S}",
             f"iim_coordinator:motion_timeout_s:={MOTION_TIMEOUT_S}",
-            "iim_coordinator:status_period_s:=0.2"])
+            "iim_coordinator:status_period_s:=0.2",
+            # a random network's flow averages out over the mirror flips (models/flownet.py): these
+            # tests are about the graph, so the FAM reads the network's own flow
+            "fam_proposer:flip_average:=false"])
 
     def reset_towel(self) -> None:
         """/sim_cloth/reset to the start towel of SEED (retried while the arm still moves)."""

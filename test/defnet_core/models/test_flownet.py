@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from defnet_core.config import ConfigError
-from defnet_core.models.flownet import FlowNet, FlowNetConfig, masked_epe_loss
+from defnet_core.models.flownet import FlowNet, FlowNetConfig, flip_averaged_flow, masked_epe_loss
 
 TINY = FlowNetConfig(image_size=72, widths=(4, 4, 8, 8, 8))
 
@@ -70,3 +70,34 @@ def test_tiny_flownet_overfits_one_translation():
     with torch.no_grad():
         final = masked_epe_loss(net(x), target, m).item()
     assert final < losses[0] / 10, (losses[0], final)
+
+
+class ConstantFlow(torch.nn.Module):
+    """A 'network' that answers (3, 4) px at every pixel, whatever it is shown."""
+
+    def forward(self, pairs):
+        flow = torch.zeros(len(pairs), 2, *pairs.shape[2:])
+        flow[:, 0], flow[:, 1] = 3.0, 4.0
+        return flow
+
+
+def test_flip_averaging_by_hand_cancels_a_flow_that_ignores_the_images():
+    # flipped back and negated along the flip: (3, 4), (-3, 4), (3, -4), (-3, -4); their mean is 0
+    averaged = flip_averaged_flow(ConstantFlow(), torch.rand(2, 2, 8, 8))
+    assert averaged.shape == (2, 2, 8, 8) and torch.allclose(averaged, torch.zeros_like(averaged))
+
+
+def test_flip_averaged_flow_of_a_mirrored_pair_is_the_mirrored_flow():
+    torch.manual_seed(0)
+    net = FlowNet(FlowNetConfig(image_size=72, widths=(2, 4, 4, 4, 4))).eval()
+    pairs = torch.rand(3, 2, 72, 72) * 0.02
+    with torch.no_grad():
+        flow = flip_averaged_flow(net, pairs)
+        mirrored_u = flip_averaged_flow(net, torch.flip(pairs, (3,)))
+        mirrored_v = flip_averaged_flow(net, torch.flip(pairs, (2,)))
+        plain = net(pairs)
+    # mirroring the columns turns a move right into a move left: the u component changes sign
+    torch.testing.assert_close(mirrored_u, torch.flip(flow, (3,)) * torch.tensor([-1.0, 1.0]).view(1, 2, 1, 1))
+    torch.testing.assert_close(mirrored_v, torch.flip(flow, (2,)) * torch.tensor([1.0, -1.0]).view(1, 2, 1, 1))
+    # the network alone is not equivariant: averaging changed its answer
+    assert not torch.allclose(plain, flow, atol=1e-4)
