@@ -60,6 +60,12 @@ def _bench(args) -> int:
     return 0
 
 
+def _policy_flags(args) -> dict:
+    """The policy settings given on the command line; the ones left out keep PolicyConfig's defaults."""
+    names = ("extra_actions", "place_radius_px", "place_gain", "flip_average")
+    return {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
+
+
 def _eval(args) -> int:
     import logging
 
@@ -74,10 +80,8 @@ def _eval(args) -> int:
     config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials,
                         model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
-                        min_action_px=args.min_action_px, extra_actions=args.extra_actions,
-                        place_radius_px=args.place_radius_px, place_gain=args.place_gain,
-                        flip_average=args.flip_average,
-                        figures=not args.no_figures, **methods)
+                        min_action_px=args.min_action_px, figures=not args.no_figures, **methods,
+                        **_policy_flags(args))
     try:
         summary = run_eval(config)
     except (PolicyModelError, CheckpointError, RoadmapFileError) as exc:  # the model folder is unusable
@@ -190,8 +194,7 @@ def _quality(args) -> int:
 
     try:
         figures = held_out_quality(args.model, args.data, batch_size=args.batch_size, device=args.device,
-                                   place_radius_px=args.place_radius_px, place_gain=args.place_gain,
-                                   flip_average=args.flip_average)
+                                   **_policy_flags(args))
     except _training_errors() as exc:
         print(f"defnet quality: error: {exc}", file=sys.stderr)
         return 2
@@ -255,15 +258,15 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
     evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
     evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")
-    evaluate.add_argument("--extra-actions", type=int, default=1,
+    evaluate.add_argument("--extra-actions", type=int, default=None,
                           help="the IIM's action budget: the first plan's steps + this many; once those steps "
                                "are spent a replan is followed only if it fits in the rest (default 1)")
-    evaluate.add_argument("--place-radius-px", type=float, default=4.0,
+    evaluate.add_argument("--place-radius-px", type=float, default=None,
                           help="the FAM's place: the largest flow within this many px of the pick; 0: the flow "
                                "at the pick, FabricFlowNet's (default 4)")
-    evaluate.add_argument("--place-gain", type=float, default=1.0,
+    evaluate.add_argument("--place-gain", type=float, default=None,
                           help="the FAM's place: pick + this times the flow read there (default 1)")
-    evaluate.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=True,
+    evaluate.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
                           help="the FAM's flow: FlowNet averaged over the image's mirror flips (default on; "
                                "--no-flip-average: the network's own flow, FabricFlowNet's)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")

@@ -111,7 +111,8 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
     mirror the evaluation's, so such a bias moves the two apart (BENCHMARKS.md, "Place gain and
     the FlowNet's direction")."""
     actions_px = None if actions_px is None else np.asarray(actions_px, dtype=np.float64)
-    total, count, place_errors, reaches, quadrants = 0.0, 0, [], [], []
+    total, count, place_errors, reaches = 0.0, 0, [], []
+    reaches_by_quadrant: dict[str, list[float]] = defaultdict(list)
     for batch in DataLoader(dataset, batch_size=batch_size, shuffle=False):
         flow = predict(batch)
         total += float(masked_epe_loss(flow, batch["flow"], batch["mask"])) * len(batch["flow"])
@@ -127,13 +128,14 @@ def flow_errors_px(predict: Callable[[dict], torch.Tensor], dataset: Dataset, ac
                 place_errors.append(float(np.linalg.norm(pick + at_pick - place)))
                 if np.linalg.norm(fold) >= 1.0:
                     reaches.append(float(at_pick @ fold / (fold @ fold)))
-                    quadrants.append(("up" if fold[1] < 0 else "down") + ("_left" if fold[0] < 0 else "_right"))
+                    quadrant = ("up" if fold[1] < 0 else "down") + ("_left" if fold[0] < 0 else "_right")
+                    reaches_by_quadrant[quadrant].append(reaches[-1])
     if actions_px is not None and len(place_errors) != len(actions_px):
         raise ValueError(f"{len(actions_px)} actions for {len(place_errors)} samples")
     return {"epe": total / count, "place": float(np.mean(place_errors)) if actions_px is not None else None,
             "reach": float(np.mean(reaches)) if reaches else None,
-            "reach_by_direction": {quadrant: float(np.mean([r for r, q in zip(reaches, quadrants) if q == quadrant]))
-                                   for quadrant in FOLD_QUADRANTS if quadrant in quadrants} if reaches else None}
+            "reach_by_direction": {quadrant: float(np.mean(reaches_by_quadrant[quadrant]))
+                                   for quadrant in FOLD_QUADRANTS if quadrant in reaches_by_quadrant} if reaches else None}
 
 
 def pick_error_summary(pred_uv, true_uv, within_px: float = PICK_WITHIN_PX) -> dict:
@@ -225,11 +227,9 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
     ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig),
     ``place_radius_px``, ``place_gain`` and ``flip_average`` (the FAM's flow and place rule) to the
     shipped policy's (PolicyConfig)."""
-    # the place as the policy reads it; PolicyConfig checks the values before any work
-    checked = PolicyConfig(place_radius_px=PolicyConfig.place_radius_px if place_radius_px is None else place_radius_px,
-                           place_gain=PolicyConfig.place_gain if place_gain is None else place_gain,
-                           flip_average=PolicyConfig.flip_average if flip_average is None else flip_average)
-    place_radius, gain = checked.place_radius_px, checked.place_gain
+    # the flow and place as the policy reads them; PolicyConfig checks the values before any work
+    given = {"place_radius_px": place_radius_px, "place_gain": place_gain, "flip_average": flip_average}
+    fam = PolicyConfig(**{name: value for name, value in given.items() if value is not None})
     if mask_threshold_m is None:
         from defnet_core.perception import KinectConfig
 
@@ -258,9 +258,8 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
     flows = FlowDataset(val, augment_config=None)
     actions_px, cloth_masks = read_column(val_actions, "action_px"), read_column(val_actions, "mask_before")
-    figures["place_radius_px"], figures["place_gain"] = place_radius, gain
-    figures["flip_average"] = checked.flip_average
-    flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if checked.flip_average else flownet
+    figures.update({name: getattr(fam, name) for name in given})
+    flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if fam.flip_average else flownet
 
     def node_goal(goals):
         nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]
@@ -275,7 +274,8 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                 inputs = torch.stack([inputs[:, 0], goal(inputs[:, 1]).to(inputs.dtype)], dim=1)
             return flow_of(inputs).cpu()
 
-        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, place_radius, batch_size, gain)
+        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, fam.place_radius_px, batch_size,
+                                fam.place_gain)
         figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]
         figures[f"place_reach{suffix}"] = errors["reach"]
         figures[f"place_reach_by_direction{suffix}"] = errors["reach_by_direction"]
