@@ -111,12 +111,17 @@ class VAETrainConfig(TrainConfig):
                 f"margin_tail_percentile must be in [0, 50], got {self.margin_tail_percentile!r}")
 
 
+DECODED_GOALS = ("reconstruction", "node")
+
+
 @dataclass(frozen=True)
 class FlowNetTrainConfig(TrainConfig):
     """The FAM's FlowNet on action pairs, masked end-point error, rotation/shift augmentation
     (FabricFlowNet: 300 epochs, Adam 1e-3, weight decay 1e-4, p = 0.9, +-5 deg, +-5 px).
-    ``decoded_goal_probability``: the share of training goals replaced by the model folder's VAE
-    reconstruction of them (train/flownet.py); 0, FabricFlowNet's, needs no VAE.
+    ``decoded_goal_probability``: the share of training goals replaced by a decoded image of them
+    (train/flownet.py); 0, FabricFlowNet's, needs no VAE. ``decoded_goal``: which image,
+    "reconstruction" (the model folder's VAE round trip of the goal) or "node" (the decoded mean of
+    the goal's nearest roadmap node, as the policy's intermediate sub-goals are; needs lsr.npz).
     ``motion_weight_px``: each cloth pixel's end-point error weighted by 1 + |true flow| / this
     (models/flownet.py, masked_epe_loss), in training and in the validation loss that selects the
     checkpoint; 0, FabricFlowNet's, weighs every pixel alike."""
@@ -126,6 +131,7 @@ class FlowNetTrainConfig(TrainConfig):
     model: FlowNetConfig = field(default_factory=FlowNetConfig)
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     decoded_goal_probability: float = 0.0
+    decoded_goal: str = "reconstruction"
     motion_weight_px: float = 0.0
 
     def __post_init__(self):
@@ -134,6 +140,8 @@ class FlowNetTrainConfig(TrainConfig):
         require(isinstance(self.augment, AugmentConfig), f"augment must be a mapping, got {self.augment!r}")
         require(isinstance(self.decoded_goal_probability, (int, float)) and 0 <= self.decoded_goal_probability <= 1,
                 f"decoded_goal_probability must be a number in [0, 1], got {self.decoded_goal_probability!r}")
+        require(self.decoded_goal in DECODED_GOALS,
+                f"decoded_goal must be one of {', '.join(DECODED_GOALS)}, got {self.decoded_goal!r}")
         require(isinstance(self.motion_weight_px, (int, float)) and not isinstance(self.motion_weight_px, bool)
                 and math.isfinite(self.motion_weight_px) and self.motion_weight_px >= 0,
                 f"motion_weight_px must be a finite number >= 0 px (0: every pixel alike), "

@@ -12,9 +12,19 @@ its VAE reconstruction (encoder mean, decoded at the observation's size) with pr
 the geometric augmentation, so FlowNet learns both kinds of goal; the validation split replaces every
 second goal, so the selected checkpoint is the one best at both. The VAE is the model folder's, so
 FlowNet is trained after it, and its checkpoint names that VAE (fingerprint).
+
+``decoded_goal: node`` replaces the goal with the decoded mean of its nearest roadmap node instead
+(nearest in L1, as Roadmap.nearest_node): exactly the image the policy hands the FAM for an
+intermediate sub-goal, a node mean over the states of one cluster rather than a reconstruction of
+the goal itself (held-out EPE 4.19 px on node goals against 3.01 on reconstructions for the FlowNet
+trained on reconstructions, quality.json). The roadmap is then the folder's too (lsr.npz, built
+before FlowNet by `defnet train all`) and the fingerprint names it as well.
 """
 
 from __future__ import annotations
+
+import hashlib
+from pathlib import Path
 
 import torch
 
@@ -24,7 +34,8 @@ from defnet_core.models.flownet import masked_epe_loss
 from defnet_core.train.config import FlowNetTrainConfig
 from defnet_core.train.encode import load_vae, vae_fingerprint
 from defnet_core.train.loop import Part
-from defnet_core.train.model_dir import TrainingError
+from defnet_core.lsr import Roadmap
+from defnet_core.train.model_dir import ROADMAP_FILE, TrainingError
 
 
 def check_image_size(part: str, model_size: int, data_size: int) -> None:
@@ -38,6 +49,7 @@ class FlowNetPart(Part):
     name = "flownet"
     config: FlowNetTrainConfig
     vae = None  # the model folder's VAE when goals are decoded
+    node_latents = None  # (N, D) its roadmap's node means when goals are nodes
 
     def datasets(self, train, val, model_dir, device):
         check_image_size(self.name, self.config.model.image_size, train.workspace.image_size_px)
@@ -48,11 +60,27 @@ class FlowNetPart(Part):
                 raise TrainingError(f"flownet: decoded_goal_probability {self.config.decoded_goal_probability} trains on "
                                     f"the folder's VAE reconstructions, but {exc}; train the vae first, or set "
                                     f"flownet.decoded_goal_probability: 0") from exc
+            if self.config.decoded_goal == "node":
+                self.node_latents = torch.as_tensor(self.roadmap(model_dir).node_latents, dtype=torch.float32,
+                                                    device=device)
         return (FlowDataset(train, augment_config=self.config.augment, seed=self.config.seed),
                 FlowDataset(val, augment_config=None))
 
+    def roadmap(self, model_dir) -> Roadmap:
+        path = Path(model_dir) / ROADMAP_FILE
+        if not path.is_file():
+            raise TrainingError(f"flownet: decoded_goal node trains on the folder's roadmap nodes, but {str(path)!r} "
+                                f"does not exist; run `defnet build-lsr` first, or set flownet.decoded_goal: "
+                                f"reconstruction")
+        return Roadmap.load(path)
+
     def fingerprint(self, data, model_dir):
-        return f"{data}+{vae_fingerprint(model_dir)}" if self.config.decoded_goal_probability > 0 else data
+        if self.config.decoded_goal_probability == 0:
+            return data
+        if self.config.decoded_goal == "node":
+            roadmap = hashlib.sha256((Path(model_dir) / ROADMAP_FILE).read_bytes()).hexdigest()[:16]
+            return f"{data}+{vae_fingerprint(model_dir)}+lsr-sha256:{roadmap}"
+        return f"{data}+{vae_fingerprint(model_dir)}"
 
     def batch_loss(self, model, batch, training):
         inputs = batch["input"]
@@ -62,13 +90,21 @@ class FlowNetPart(Part):
 
     @torch.no_grad()
     def with_decoded_goals(self, inputs: torch.Tensor, training: bool) -> torch.Tensor:
-        """``inputs`` (B, 2, S, S) with the goal channel of the chosen rows through the VAE: a draw of
-        probability p per row in training (torch's generator, which the loop seeds), every second row in validation."""
+        """``inputs`` (B, 2, S, S) with the goal channel of the chosen rows decoded (a reconstruction or
+        its nearest node, ``decoded_goal``): a draw of probability p per row in training (torch's
+        generator, which the loop seeds), every second row in validation."""
         rows = torch.arange(len(inputs), device=inputs.device)
         chosen = (torch.rand(len(inputs), device=inputs.device) < self.config.decoded_goal_probability if training
                   else rows % 2 == 1)
         if not chosen.any():
             return inputs
         inputs = inputs.clone()
-        inputs[chosen, 1] = self.vae.round_trip(inputs[chosen, 1]).to(inputs.dtype)
+        inputs[chosen, 1] = self.decoded(inputs[chosen, 1]).to(inputs.dtype)
         return inputs
+
+    def decoded(self, goals: torch.Tensor) -> torch.Tensor:
+        if self.node_latents is None:
+            return self.vae.round_trip(goals)
+        latents = self.vae.encode(goals)[0]
+        nearest = torch.cdist(latents, self.node_latents, p=1).argmin(dim=1)
+        return self.vae.decode_to_height_maps(self.node_latents[nearest], goals.shape[-1])

@@ -35,6 +35,8 @@ def test_a_user_file_merges_over_the_shipped_one_and_flags_win(tmp_path):
 def test_flownet_loss_settings_out_of_range_are_named():
     with pytest.raises(ConfigError, match=r"decoded_goal_probability must be a number in \[0, 1\], got 1\.5"):
         FlowNetTrainConfig(decoded_goal_probability=1.5)
+    with pytest.raises(ConfigError, match=r"decoded_goal must be one of reconstruction, node, got 'nodes'"):
+        FlowNetTrainConfig(decoded_goal="nodes")
     with pytest.raises(ConfigError, match=r"motion_weight_px must be a finite number >= 0 px \(0: every pixel alike\), got -2"):
         FlowNetTrainConfig(motion_weight_px=-2)
 

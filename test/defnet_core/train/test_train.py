@@ -193,6 +193,32 @@ def test_flownet_sees_the_vaes_reconstruction_of_the_chosen_goals(trained_folder
     torch.testing.assert_close(inputs, flow_batch(tiny_data)["input"])  # the batch itself is not changed
 
 
+def test_flownet_can_see_the_decoded_node_nearest_each_chosen_goal(trained_folder, tiny_data):
+    inputs = flow_batch(tiny_data)["input"]
+    vae, roadmap = load_vae(trained_folder), Roadmap.load(trained_folder / "lsr.npz")
+    with torch.no_grad():
+        nodes = [roadmap.nearest_node(z) for z in vae.encode(inputs[:, 1])[0].double().numpy()]
+        node_images = vae.decode_to_height_maps(torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32), 200)
+    part = FlowNetPart(load_part_config("flownet", overrides={"decoded_goal_probability": 1.0, "decoded_goal": "node"}))
+    part.vae = vae
+    part.node_latents = torch.as_tensor(roadmap.node_latents, dtype=torch.float32)
+    trained_on = part.with_decoded_goals(inputs, training=True)
+    torch.testing.assert_close(trained_on[:, 0], inputs[:, 0])
+    torch.testing.assert_close(trained_on[:, 1], node_images)
+    assert "+lsr-sha256:" in part.fingerprint("sha256:data", trained_folder)
+
+
+def test_flownet_on_node_goals_needs_the_folders_roadmap(scratch_folder, tiny_data, tiny_config, tmp_path):
+    (scratch_folder / "lsr.npz").unlink()
+    other = tmp_path / "node.yaml"
+    config = yaml.safe_load(tiny_config.read_text())
+    config["flownet"]["decoded_goal"] = "node"
+    other.write_text(yaml.safe_dump(config))
+    with pytest.raises(TrainingError, match=r"flownet: decoded_goal node trains on the folder's roadmap nodes, but "
+                                            r"'.*lsr\.npz' does not exist; run `defnet build-lsr` first"):
+        train_part("flownet", tiny_data, scratch_folder, other, progress=False)
+
+
 def test_flownet_training_loss_weights_pixels_by_their_motion_when_configured(tiny_data):
     batch = flow_batch(tiny_data)
     predicts_zero = lambda inputs: torch.zeros_like(batch["flow"])  # noqa: E731  the error is |gt| itself
