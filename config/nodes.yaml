@@ -40,7 +40,7 @@ kinect_ingest:                  # defnet_ros/kinect_ingest.py: Kinect depth -> /
     max_frame_age_s: 1.0        # older depth frames are dropped (node clock)
     warning_period_s: 5.0       # at most one warning per drop reason per period
 
-fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal -> /defnet/subgoal, /defnet/plan_info
+fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal -> /defnet/subgoal (the plan's sub-goals, stacked), /defnet/plan_info
   ros__parameters:
     use_sim_time: false         # true on the simulated cell (stamps are then sim time)
     model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz); "" = models/default
@@ -51,7 +51,7 @@ fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal 
     camera_file: camera.yaml    # Kinect depth goals are made into height maps with its intrinsics and mount
     publish_plan_image: true    # /defnet/plan_image: current | sub-goal | goal
 
-fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-goal -> /defnet/action (base_link)
+fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-goals -> /defnet/action (base_link)
   ros__parameters:
     use_sim_time: false
     model_dir: ""               # the same model folder as fpm_planner's ("" = models/default)
@@ -61,6 +61,8 @@ fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-
     camera_file: camera.yaml
     place_radius_px: 4.0        # FAM: place = pick + the largest flow within this of the pick (0: at the pick, FabricFlowNet's)
     flip_average: true          # FAM: FlowNet averaged over the image's mirror flips (false: the network's own flow)
+    skip_reached_subgoals: true # FAM: act towards the plan's first sub-goal the towel has not reached (false: the first)
+    min_action_px: 10.0         # FAM: a sub-goal it moves the towel less than this for is reached; = iim_coordinator's
     layer_thickness_m: 0.008    # place height = surface under it + one layer (sim.yaml: two particle radii)
     buffer_size: 10             # observations (and unmatched sub-goals) kept by stamp
 

@@ -7,7 +7,7 @@ around them, linked as a connected small-world graph (networkx ``connected_watts
 mean degree ``degree``), with start and goal across its ring, so planning pays for nearest-node
 search, all shortest paths of several hops and decoding intermediate nodes. Observations are a synthetic flat towel and a corner fold.
 
-- ``step``: DeFNetPolicy.step (plan + act towards the first sub-goal);
+- ``step``: DeFNetPolicy.step (plan + the action towards its first sub-goal not reached);
 - ``iim_step``: one iteration of run_iim (plan, act, execute, observe and the episode's
   bookkeeping) over an environment whose execute and observe cost nothing;
 - ``plan`` and ``act`` alone.

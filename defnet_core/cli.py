@@ -62,7 +62,7 @@ def _bench(args) -> int:
 
 def _policy_flags(args) -> dict:
     """The policy settings given on the command line; the ones left out keep PolicyConfig's defaults."""
-    names = ("extra_actions", "place_radius_px", "place_gain", "flip_average")
+    names = ("extra_actions", "place_radius_px", "place_gain", "flip_average", "skip_reached_subgoals")
     return {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
 
 
@@ -269,6 +269,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
                           help="the FAM's flow: FlowNet averaged over the image's mirror flips (default on; "
                                "--no-flip-average: the network's own flow, FabricFlowNet's)")
+    evaluate.add_argument("--skip-reached-subgoals", action=argparse.BooleanOptionalAction, default=None,
+                          help="the IIM's action: towards the plan's first sub-goal the FAM still moves the towel "
+                               "for, at least --min-action-px (default on; --no-skip-reached-subgoals: the first "
+                               "sub-goal's, the paper's)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

@@ -12,7 +12,9 @@
   table-frame metres (defnet_core.workspace).
 - IIM (:func:`run_iim`): after every pick-and-place the new observation is the new start; it stops
   when the plan is empty, when the action is shorter than ``min_action_px`` (FabricFlowNet drops
-  actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why.
+  actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why. The action is the
+  FAM's towards the plan's first sub-goal not yet reached (``act_on_plan``): a sub-goal towards
+  which the FAM moves the towel less than ``min_action_px`` is one the towel already shows.
 
 No ROS and no simulator here: an environment is anything with ``observe() -> HeightMapObservation``
 and ``execute(pick_xy, place_xy)``; an ``execute`` that refuses an action raises
@@ -62,6 +64,7 @@ class PolicyConfig:
     place_radius_px: float = 4.0  # FAM place: the largest flow within this of the pick (pick_and_place_from_flow)
     place_gain: float = 1.0  # FAM place: pick + this times the flow read there (pick_and_place_from_flow)
     flip_average: bool = True  # FAM flow: FlowNet averaged over the image's mirror flips (flip_averaged_flow)
+    skip_reached_subgoals: bool = True  # FAM: act towards the plan's first sub-goal not yet reached (act_on_plan)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
@@ -79,6 +82,8 @@ class PolicyConfig:
                 and math.isfinite(self.place_gain) and self.place_gain > 0,
                 f"place_gain must be a finite number > 0, got {self.place_gain!r}")
         require(isinstance(self.flip_average, bool), f"flip_average must be a bool, got {self.flip_average!r}")
+        require(isinstance(self.skip_reached_subgoals, bool),
+                f"skip_reached_subgoals must be a bool, got {self.skip_reached_subgoals!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
@@ -112,6 +117,9 @@ class PlanResult:
 
     def __len__(self) -> int:
         return len(self.subgoal_latents)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.subgoal(i)
 
     @property
     def is_empty(self) -> bool:
@@ -316,6 +324,25 @@ class DeFNetPolicy:
                                               self.config.place_radius_px, self.config.place_gain)
         return Action.from_pixels(pick_place.pick_uv, pick_place.place_uv, self.workspace, self.config.min_action_px)
 
+    def act_on_plan(self, observation, subgoals) -> tuple[int, Action]:
+        """The FAM's action towards the first of ``subgoals`` (a PlanResult or (n, S, S) height maps, in
+        the plan's order) the towel has not reached, and that sub-goal's index. A sub-goal towards which
+        the FAM's action is shorter than ``min_action_px`` counts as reached: the roadmap put the
+        observation on another node than the sub-goal's, but the FAM sees nothing to move. Trying the
+        later ones then goes on towards the goal where stopping would leave its remaining folds undone
+        (a replan after three of four folds whose first node the towel already shows: run_iim's
+        action_too_short with a corner unfolded, BENCHMARKS.md). When no sub-goal gives an action, the
+        last one's (too short) is returned and the IIM stops. With ``skip_reached_subgoals`` off, the
+        first sub-goal's action, the paper's rule."""
+        if len(subgoals) == 0:
+            raise PolicyInputError("the plan holds no sub-goal to act towards")
+        last = len(subgoals) - 1 if self.config.skip_reached_subgoals else 0
+        for i in range(last + 1):
+            action = self.act(observation, subgoals[i])
+            if not action.too_short:
+                break
+        return i, action
+
     @torch.inference_mode()
     def act_apm(self, observation, next_latent) -> Action:
         """The LSR-V2 baseline's action: APM(z_current, z_next) (REFERENCE.md, "Latent Space Roadmap").
@@ -331,9 +358,9 @@ class DeFNetPolicy:
         return Action.from_pixels(nearest_cloth_pixel(pick, cloth), place, self.workspace, self.config.min_action_px)
 
     def step(self, observation, goal) -> tuple[PlanResult, Action | None]:
-        """One FPM + FAM step: the plan and the action towards its first sub-goal (None: plan empty)."""
+        """One FPM + FAM step: the plan and the IIM's action for it (act_on_plan; None: plan empty)."""
         plan = self.plan(observation, goal)
-        return plan, (None if plan.is_empty else self.act(observation, plan.subgoal(0)))
+        return plan, (None if plan.is_empty else self.act_on_plan(observation, plan)[1])
 
 
 def checked_height_map(value, name: str, image_size: int) -> np.ndarray:
@@ -423,13 +450,13 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     closed-loop runs on the validation goals (config/validation_goals.yaml, BENCHMARKS.md), against no
     budget, a budget on the action count alone and stopping at the first replan longer than the first plan.
 
-    ``propose(observation, plan)`` chooses the action (default: the FAM towards ``plan.subgoal(0)``;
-    the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
+    ``propose(observation, plan)`` chooses the action (default: the FAM towards the plan's first
+    sub-goal not yet reached, DeFNetPolicy.act_on_plan; the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
     an episode is reproducible.
     """
     max_steps = policy.config.max_steps if max_steps is None else max_steps
     require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be an int >= 1, got {max_steps!r}")
-    propose = propose or (lambda observation, plan: policy.act(observation, plan.subgoal(0)))
+    propose = propose or (lambda observation, plan: policy.act_on_plan(observation, plan)[1])
     policy.check_goal(goal)  # a bad goal is an error before anything moves
     policy.reset(seed)
     episode = Episode(observations=[env.observe()])

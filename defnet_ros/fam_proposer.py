@@ -1,12 +1,16 @@
-"""fam_proposer: the FAM (pi_a) as a node: observation + sub-goal -> a pick-and-place in base_link.
+"""fam_proposer: the FAM (pi_a) as a node: observation + sub-goals -> a pick-and-place in base_link.
 
-A thin node over :meth:`defnet_core.policy.DeFNetPolicy.act` (FlowNet + PickNet; paper, Sec.
-"Foldable action module"). Interfaces (QoS in brackets):
+A thin node over :meth:`defnet_core.policy.DeFNetPolicy.act_on_plan` (FlowNet + PickNet; paper,
+Sec. "Foldable action module"): the action towards the plan's first sub-goal the towel has not
+reached, one towards which the FAM moves it at least ``min_action_px`` (the coordinator's stop
+threshold, set alike in config/nodes.yaml); when none does, the last one's, which the coordinator
+then stops on. Interfaces (QoS in brackets):
 
 - ``/defnet/observation`` sensor_msgs/Image 32FC1, in [sensor data]: the latest ``buffer_size``
   observations are kept by stamp (every one: the planner may plan any of them).
-- ``/defnet/subgoal`` sensor_msgs/Image 32FC1, in [reliable, 10]: matched with the observation of
-  the same stamp (either may come first; unmatched ones wait in the buffer).
+- ``/defnet/subgoal`` sensor_msgs/Image 32FC1, in [reliable, 10]: the plan's sub-goals stacked top
+  to bottom (fpm_planner), matched with the observation of the same stamp (either may come first;
+  unmatched ones wait in the buffer).
 - ``/defnet/action`` geometry_msgs/PoseArray, out [reliable, 10]: [grasp, place] TCP positions in
   ``base_link``, ``header.stamp`` = the sub-goal's (= the observation's). Heights come from the
   observation: the grasp at the cloth's top at the pick pixel, the place at the top of whatever lies
@@ -36,7 +40,7 @@ from defnet_core.policy import Action, PolicyConfig, PolicyInputError
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, points_to_pose_array
 from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, OBSERVATION_TOPIC, RELIABLE,
-                                       SUBGOAL_TOPIC, bounded_put, declare_policy, stamp_ns)
+                                       SUBGOAL_TOPIC, bounded_put, declare_policy, split_subgoals, stamp_ns)
 from defnet_ros.params import declare
 
 
@@ -60,8 +64,14 @@ class FamProposer(Node):
                                   "0: the flow at the pick, FabricFlowNet's)", 0.0, 50.0)
         flip_average = declare(self, "flip_average", PolicyConfig.flip_average,
                                "FAM: average FlowNet over the image's mirror flips (false: the network's own flow)")
+        skip_reached = declare(self, "skip_reached_subgoals", PolicyConfig.skip_reached_subgoals,
+                               "FAM: act towards the first sub-goal the towel has not reached (false: the first)")
+        min_action_px = declare(self, "min_action_px", PolicyConfig.min_action_px,
+                                "FAM: a sub-goal it moves the towel less than this for (observation px) is reached; "
+                                "iim_coordinator's min_action_px", 0.0, 1000.0)
         self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px,
-                                                        flip_average=flip_average)
+                                                        flip_average=flip_average, skip_reached_subgoals=skip_reached,
+                                                        min_action_px=min_action_px)
         self.layer_thickness_m = declare(self, "layer_thickness_m", 0.008,
                                          "the place is this far above the surface under it: one cloth layer (m)",
                                          0.0, 0.05)
@@ -94,7 +104,8 @@ class FamProposer(Node):
     def propose(self, observation: Image, subgoal: Image) -> None:
         try:
             height = image_to_numpy(observation, ("32FC1",))
-            action = self.policy.act(height, image_to_numpy(subgoal, ("32FC1",)))
+            subgoals = split_subgoals(image_to_numpy(subgoal, ("32FC1",)))
+            index, action = self.policy.act_on_plan(height, subgoals)
         except (ImageFormatError, PolicyInputError) as exc:
             self.get_logger().warning(f"no action for stamp {stamp_ns(subgoal.header.stamp)}: {exc}")
             self.action_pub.publish(PoseArray(header=Header(stamp=subgoal.header.stamp, frame_id=BASE_FRAME)))
@@ -103,7 +114,7 @@ class FamProposer(Node):
                                                      subgoal.header))
         self.actions_published += 1
         self.get_logger().info(f"action {action.pick_uv.tolist()} -> {action.place_uv.tolist()} px "
-                               f"({action.length_px:.1f} px)")
+                               f"({action.length_px:.1f} px) towards sub-goal {index + 1} of {len(subgoals)}")
 
 
 def main(args=None):

@@ -1,4 +1,4 @@
-"""fpm_planner: the FPM (pi_p) as a node: observation + goal -> the next sub-goal.
+"""fpm_planner: the FPM (pi_p) as a node: observation + goal -> the plan's sub-goals.
 
 A thin node over :meth:`defnet_core.policy.DeFNetPolicy.plan` (VAE + Latent Space Roadmap; paper,
 Sec. "Foldable planning module"). Interfaces (QoS in brackets):
@@ -8,8 +8,10 @@ Sec. "Foldable planning module"). Interfaces (QoS in brackets):
   made into one (:class:`~defnet_ros.graph_messages.GoalDecoder`). A bad goal is kept as its reason:
   every plan info then says it.
 - ``/defnet/observation`` sensor_msgs/Image 32FC1, in [sensor data, newest only].
-- ``/defnet/subgoal`` sensor_msgs/Image 32FC1, out [reliable, 10]: the plan's first sub-goal, with
-  the observation's header (stamp), only when a non-empty plan was made.
+- ``/defnet/subgoal`` sensor_msgs/Image 32FC1, out [reliable, 10]: the plan's sub-goals, the next
+  one to the goal, stacked top to bottom (n S rows of S: the first S rows are the next sub-goal),
+  with the observation's header (stamp), only when a non-empty plan was made. All of them, because
+  the FAM acts towards the first one the towel has not reached (DeFNetPolicy.act_on_plan).
 - ``/defnet/plan_info`` diagnostic_msgs/DiagnosticArray, out [reliable, 10]: one per observation,
   ``header.stamp`` = the observation's (format in :mod:`defnet_ros.graph_messages`).
 - ``/defnet/plan_image`` sensor_msgs/Image bgr8, out [sensor data]: current | sub-goal | goal.
@@ -19,6 +21,7 @@ Parameters: see config/nodes.yaml, section ``fpm_planner``.
 
 from __future__ import annotations
 
+import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.executors import ExternalShutdownException
@@ -63,16 +66,17 @@ class FpmPlanner(Node):
             self.get_logger().warning(self.goal_error)
 
     def on_observation(self, msg: Image) -> None:
-        info, subgoal, current = self.plan(msg)
-        if subgoal is not None:
-            self.subgoal_pub.publish(numpy_to_image(subgoal, "32FC1", msg.header))
+        info, subgoals, current = self.plan(msg)
+        if subgoals is not None:
+            self.subgoal_pub.publish(numpy_to_image(np.concatenate(subgoals), "32FC1", msg.header))
         self.plan_info_pub.publish(info.to_msg(msg.header))
         if self.publish_plan_image and current is not None:
+            subgoal = None if subgoals is None else subgoals[0]
             picture = panels_image([("current", current), ("sub-goal", subgoal), ("goal", self.goal)])
             self.plan_image_pub.publish(numpy_to_image(picture, "bgr8", msg.header))
 
     def plan(self, msg: Image):
-        """(PlanInfo, the first sub-goal or None, the observation's height map or None)."""
+        """(PlanInfo, the plan's (n, S, S) sub-goals or None, the observation's height map or None)."""
         goal_stamp_ns = self.goal_stamp_ns
         if self.goal is None:
             outcome = "bad_goal" if self.goal_received else "no_goal"
@@ -89,7 +93,7 @@ class FpmPlanner(Node):
         if plan.is_empty:
             return PlanInfo("plan_empty", f"start node {plan.start_node} is the goal node", **meta), None, current
         return (PlanInfo("planned", f"path {plan.path}, one of {plan.n_shortest_paths} shortest", **meta),
-                plan.subgoal(0), current)
+                plan.subgoals, current)
 
 
 def main(args=None):

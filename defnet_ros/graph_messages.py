@@ -10,7 +10,7 @@ ERROR otherwise (``no_goal``, ``bad_goal``, ``bad_observation``, ``no_path``), `
 why, and values ``outcome``, ``steps_remaining`` (sub-goals left, 0 for the empty plan),
 ``n_shortest_paths``, ``start_node``, ``goal_node``, ``goal_distance`` (L1 latent distance of the
 goal to its node) and ``goal_stamp`` (the goal image's stamp). A ``planned`` answer comes with a
-sub-goal on ``/defnet/subgoal`` of the same stamp, published before the plan info.
+sub-goals (stacked) on ``/defnet/subgoal`` of the same stamp, published before the plan info.
 """
 
 from __future__ import annotations
@@ -157,13 +157,12 @@ class GoalDecoder:
         return height > self.mask_threshold_m
 
 
-def declare_policy(node, seed: int = 0, place_radius_px: float = PolicyConfig.place_radius_px,
-                   flip_average: bool = PolicyConfig.flip_average
-                   ) -> tuple[DeFNetPolicy, WorkspaceConfig, KinectConfig]:
+def declare_policy(node, seed: int = 0, **fam_settings) -> tuple[DeFNetPolicy, WorkspaceConfig, KinectConfig]:
     """The parameters both model nodes (fpm_planner, fam_proposer) declare, and what they load.
-    ``seed`` seeds the draw among shortest paths (the planner's parameter), ``place_radius_px`` and
-    ``flip_average`` the FAM's flow and place rule (the proposer's). The action threshold is the
-    coordinator's (the IIM's stop), so the policy here keeps every action."""
+    ``seed`` seeds the draw among shortest paths (the planner's parameter); ``fam_settings`` are the
+    proposer's PolicyConfig fields (place rule, flip averaging, the sub-goal skip and its threshold).
+    The IIM's stop on a short action is the coordinator's, so by default the policy here keeps every
+    action (min_action_px 0)."""
     model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz "
                         "('': the shipped default model)")
     device = declare(node, "device", "cpu", "torch device, cpu or cuda[:N]")
@@ -175,10 +174,18 @@ def declare_policy(node, seed: int = 0, place_radius_px: float = PolicyConfig.pl
                           "camera YAML (depth intrinsics and mount for Kinect goals, cloth threshold)")
     model_dir = model_dir or default_model_dir()
     workspace, kinect = WorkspaceConfig.load(workspace_file), KinectConfig.load(camera_file)
-    config = PolicyConfig(min_action_px=0.0, seed=seed, device=device, mask_threshold_m=kinect.mask_threshold_m,
-                          place_radius_px=place_radius_px, flip_average=flip_average)
+    config = PolicyConfig(**{"min_action_px": 0.0, **fam_settings}, seed=seed, device=device,
+                          mask_threshold_m=kinect.mask_threshold_m)
     node.get_logger().info(f"model folder {model_dir}")
     return DeFNetPolicy.load(model_dir, config, workspace), workspace, kinect
+
+
+def split_subgoals(stack: np.ndarray) -> np.ndarray:
+    """/defnet/subgoal's image, the plan's sub-goals stacked top to bottom, as (n, S, S)."""
+    rows, side = stack.shape
+    if side == 0 or rows % side:
+        raise ImageFormatError(f"sub-goal image of {rows}x{side} px is not a stack of {side}x{side} sub-goals")
+    return stack.reshape(rows // side, side, side)
 
 
 # --- pictures ------------------------------------------------------------------------------------

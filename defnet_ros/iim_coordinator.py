@@ -66,7 +66,7 @@ from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_i
 from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE,
                                        GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
                                        STEP_TIMING_TOPIC, SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
-                                       stamp_ns)
+                                       split_subgoals, stamp_ns)
 from defnet_ros.params import declare
 from defnet_ros.ur5_driver import DRIVER_NODE, REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
 
@@ -234,7 +234,7 @@ class IimCoordinator(Node):
 
     def on_subgoal(self, msg: Image) -> None:
         try:
-            self._put(self.subgoals, msg.header.stamp, image_to_numpy(msg, ("32FC1",)))
+            self._put(self.subgoals, msg.header.stamp, split_subgoals(image_to_numpy(msg, ("32FC1",)))[0])
         except ImageFormatError as exc:
             self.get_logger().warning(f"sub-goal dropped: {exc}", throttle_duration_sec=5.0)
 

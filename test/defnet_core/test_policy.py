@@ -17,7 +17,7 @@ from defnet_core.lsr import LSRConfig, Roadmap, build_roadmap
 from defnet_core.models.flownet import flip_averaged_flow
 from defnet_core.models.picknet import flow_at_pick
 from defnet_core.perception import HeightMapObservation
-from defnet_core.policy import (STOP_REASONS, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
+from defnet_core.policy import (STOP_REASONS, Action, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
                                 PolicyModelError, over_budget, run_iim)
 from defnet_core.workspace import WorkspaceConfig
 from sim_bridge.cell import SimCell
@@ -174,6 +174,53 @@ def test_stop_action_too_short(models, chain, states, cell):
     assert "< 1000000.0 px" in episode.stop_detail
 
 
+def fam_of_lengths(policy, lengths):
+    """Stands in for policy.act: a rightward action of ``lengths[name]`` px, ``name`` the sub-goal's
+    key in ``lengths`` (a height map it is equal to, or "decoded" for any other)."""
+    def act(observation, subgoal):
+        name = next((key for key, height in lengths["heights"].items() if np.array_equal(height, subgoal)), "decoded")
+        return Action.from_pixels(np.array([50.0, 60.0]), np.array([50.0 + lengths[name], 60.0]), policy.workspace,
+                                  policy.config.min_action_px)
+    return act
+
+
+def test_act_on_plan_acts_towards_the_first_sub_goal_not_reached(models, chain, states):
+    policy = make_policy(models, chain, min_action_px=10.0)
+    lengths = {"heights": {i: s.height for i, s in enumerate(states)}, 0: 3.0, 1: 25.0, 2: 40.0}
+    policy.act = fam_of_lengths(policy, lengths)
+    subgoals = np.stack([s.height for s in states])
+    index, action = policy.act_on_plan(states[0], subgoals)
+    assert index == 1 and action.length_px == 25.0 and not action.too_short  # 3 px < 10: sub-goal 0 is reached
+    lengths[1] = 9.99
+    assert policy.act_on_plan(states[0], subgoals)[0] == 2
+    lengths[2] = 0.5  # none gives an action: the last one's, too short, for the IIM's stop
+    index, action = policy.act_on_plan(states[0], subgoals)
+    assert index == 2 and action.length_px == 0.5 and action.too_short
+    lengths.update({0: 3.0, 1: 25.0})
+    first_only = make_policy(models, chain, min_action_px=10.0, skip_reached_subgoals=False)
+    first_only.act = fam_of_lengths(first_only, lengths)
+    index, action = first_only.act_on_plan(states[0], subgoals)
+    assert index == 0 and action.length_px == 3.0 and action.too_short
+    with pytest.raises(PolicyInputError, match="the plan holds no sub-goal to act towards"):
+        policy.act_on_plan(states[0], subgoals[:0])
+
+
+def test_iim_goes_on_past_a_reached_sub_goal_and_stops_when_the_fam_sees_none(models, chain, states):
+    # flat -> two corners in plans [one corner (decoded), goal]: the FAM moves 4 px towards the
+    # decoded node and 30 px towards the goal; the towel then shows the goal (plan empty)
+    lengths = {"heights": {"goal": states[2].height}, "decoded": 4.0, "goal": 30.0}
+    policy = make_policy(models, chain, min_action_px=10.0)
+    policy.act = fam_of_lengths(policy, lengths)
+    env = ScriptedEnv([states[0], states[2]])
+    episode = run_iim(policy, env, states[2], max_steps=4)
+    assert [len(plan) for plan in episode.plans] == [2, 0] and episode.stop_reason == "plan_empty"
+    assert [action.length_px for action in episode.actions] == [30.0] and len(env.executed) == 1
+    first_only = make_policy(models, chain, min_action_px=10.0, skip_reached_subgoals=False)
+    first_only.act = fam_of_lengths(first_only, lengths)
+    episode = run_iim(first_only, ScriptedEnv([states[0], states[2]]), states[2], max_steps=4)
+    assert episode.stop_reason == "action_too_short" and episode.stop_detail == "4.0 px < 10.0 px"
+
+
 def test_stop_max_steps(models, chain, states, cell):
     cell.reset(START_SEED)
     episode = run_iim(make_policy(models, chain, min_action_px=0.0), cell, states[2], max_steps=1)
@@ -328,6 +375,8 @@ def test_policy_config_is_validated():
         PolicyConfig(extra_actions=-1)
     with pytest.raises(ConfigError, match="device must be 'cpu' or 'cuda"):
         PolicyConfig(device="tpu")
+    with pytest.raises(ConfigError, match="skip_reached_subgoals must be a bool, got 'yes'"):
+        PolicyConfig(skip_reached_subgoals="yes")
 
 
 def test_save_and_load_give_the_same_policy(models, chain, states, tmp_path):

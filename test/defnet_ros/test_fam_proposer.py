@@ -115,3 +115,36 @@ def test_no_cloth_in_view_is_answered_with_an_empty_action(graph, towels):
     graph.subgoals.publish(numpy_to_image(folded, "32FC1", header(3)))
 
     assert action_for(graph, 3).poses == []
+
+
+@pytest.mark.parametrize("skip, towards", [(True, 1), (False, 0)])
+def test_the_action_is_towards_the_first_sub_goal_not_reached(model_dir, towels, skip, towards):
+    # a threshold no action reaches: every sub-goal counts as reached, so the node acts towards the
+    # last one (the goal), or with the skip off towards the first
+    flat, folded = towels
+    subgoals = np.stack([np.roll(folded, 20, axis=1), folded])
+    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("min_action_px", value=1000.0),
+                 Parameter("skip_reached_subgoals", value=skip)]
+    graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
+    graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
+    graph.subgoals = graph.peer.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
+    graph.actions = graph.listen(ACTION_TOPIC, PoseArray, RELIABLE)
+    try:
+        graph.spin_until(lambda: graph.subgoals.get_subscription_count(), what="the proposer's subscriptions")
+        send_observation(graph, flat, 4)
+        graph.subgoals.publish(numpy_to_image(np.concatenate(subgoals), "32FC1", header(4)))
+        grasp, place = pose_array_to_points(action_for(graph, 4))
+        expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, subgoals[towards])
+        other = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, subgoals[1 - towards])
+        assert expected.place_xy.tolist() != other.place_xy.tolist()
+        np.testing.assert_allclose(place[:2], [expected.place_xy[0] + 0.45, expected.place_xy[1]], atol=1e-6)
+    finally:
+        graph.close()
+
+
+def test_a_sub_goal_image_that_is_no_stack_of_squares_is_answered_with_an_empty_action(graph, towels):
+    flat, folded = towels
+    send_observation(graph, flat, 6)
+    graph.subgoals.publish(numpy_to_image(np.concatenate([folded, folded[:50]]), "32FC1", header(6)))
+
+    assert action_for(graph, 6).poses == []

@@ -1,9 +1,11 @@
 """fpm_planner in-process: a peer node publishes goal and observations, the planner answers each
-observation with plan info of the same stamp (and a sub-goal when there is a step to take).
+observation with plan info of the same stamp (and the plan's sub-goals, stacked, when there is a
+step to take).
 
 The model is a tiny random-weight one whose roadmap is a chain of one node per given height map
 (defnet_ros.testing.build_tiny_model), so plans between those height
-maps are known by hand: flat -> folded is one step whose sub-goal is the goal image itself.
+maps are known by hand: flat -> folded is one step whose sub-goal is the goal image itself; the chain
+flat -> half -> folded makes it two, the decoded node over the goal.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ from defnet_ros.conversions import image_to_numpy, numpy_to_image
 from defnet_ros.fpm_planner import FpmPlanner
 from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC,
                                        RELIABLE, SUBGOAL_TOPIC, PlanInfo)
-from defnet_ros.testing import Peer, header
+from defnet_ros.testing import Peer, build_tiny_model, header
 
 
 @pytest.fixture
@@ -148,3 +150,27 @@ def test_the_planner_needs_a_model_folder(tmp_path, monkeypatch):
             FpmPlanner(context=context, parameter_overrides=[Parameter("model_dir", value=str(tmp_path / "none"))])
     finally:
         rclpy.try_shutdown(context=context)
+
+
+def test_a_two_step_plan_stacks_the_decoded_node_over_the_goal(tmp_path, towels):
+    flat, folded = towels
+    half = np.where(folded > 0, np.maximum(flat, folded) * 0.75, 0).astype(np.float32)  # a third chain state
+    model = build_tiny_model(tmp_path / "model", [flat, half, folded])
+    graph = Peer(lambda context: FpmPlanner(context=context,
+                                            parameter_overrides=[Parameter("model_dir", value=str(model))]))
+    graph.goals = graph.peer.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
+    graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
+    graph.infos = graph.listen(PLAN_INFO_TOPIC, DiagnosticArray, RELIABLE)
+    graph.subgoals = graph.listen(SUBGOAL_TOPIC, Image, RELIABLE)
+    try:
+        set_goal(graph, numpy_to_image(folded, "32FC1", header(20)))
+        info = ask(graph, flat, sec=21)
+        assert (info.outcome, info.steps_remaining, info.start_node, info.goal_node) == ("planned", 2, 0, 2)
+        graph.spin_until(lambda: graph.subgoals, what="the sub-goals")
+        stack = image_to_numpy(graph.subgoals[0])
+        assert stack.shape == (400, 200)  # two 200 px sub-goals, top to bottom
+        policy = graph.node.policy
+        np.testing.assert_allclose(stack[:200], policy.decode(policy.roadmap.node_latents[1:2])[0], atol=1e-6)
+        np.testing.assert_array_equal(stack[200:], folded)
+    finally:
+        graph.close()
