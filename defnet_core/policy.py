@@ -451,8 +451,8 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     budget, a budget on the action count alone and stopping at the first replan longer than the first plan.
 
     ``propose(observation, plan)`` chooses the action (default: the FAM towards the plan's first
-    sub-goal not yet reached, DeFNetPolicy.act_on_plan; the LSR-V2 baseline passes the APM). The path draw restarts from ``seed`` (else the config's), so
-    an episode is reproducible.
+    sub-goal not yet reached, DeFNetPolicy.act_on_plan; the LSR-V2 baseline passes the APM). The
+    path draw restarts from ``seed`` (else the config's), so an episode is reproducible.
     """
     max_steps = policy.config.max_steps if max_steps is None else max_steps
     require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be an int >= 1, got {max_steps!r}")
