@@ -54,6 +54,7 @@ flownet:                 # FAM FlowNet, masked end-point error (FabricFlowNet: A
   # half the training goals through the VAE, as the policy's decoded sub-goals are (train/flownet.py):
   # trained on observed goals alone, FlowNet's place at the pick was 24.6 px off for a decoded goal
   decoded_goal_probability: 0.5
+  decoded_goal: reconstruction  # node: the goal's nearest roadmap node decoded instead; worse on the validation goals (BENCHMARKS.md)
 
 picknet:                 # FAM PickNet on ground-truth flow, BCE (FabricFlowNet: Adam 1e-4)
   epochs: 45
