@@ -138,7 +138,10 @@ class PlanResult:
 
     @property
     def subgoals(self) -> np.ndarray:
-        """(n, S, S) float32: every sub-goal, the decoded intermediate nodes then the goal."""
+        """(n, S, S) float32: every sub-goal, the decoded intermediate nodes (in one batch) then the goal."""
+        missing = [i for i in range(len(self) - 1) if i not in self._decoded]
+        if missing:
+            self._decoded.update(zip(missing, self.decode(self.subgoal_latents[missing])))
         return np.stack([self.subgoal(i) for i in range(len(self))]) if len(self) else np.zeros((0, *self.goal_height.shape), np.float32)
 
 

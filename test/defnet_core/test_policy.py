@@ -84,6 +84,9 @@ def test_plan_is_the_roadmap_path_with_the_goal_image_last(models, chain, states
     assert plan.subgoal(0).shape == (200, 200) and plan.subgoal(0).dtype == np.float32
     assert np.array_equal(plan.subgoal(1), states[2].height)
     assert plan.subgoals.shape == (2, 200, 200)
+    fresh = policy.plan(states[0], states[2]).subgoals  # the intermediate nodes decoded in one batch
+    np.testing.assert_allclose(fresh[0], plan.subgoal(0), atol=1e-6)
+    assert np.array_equal(fresh[1], states[2].height)
     np.testing.assert_allclose(plan.subgoal_latents[-1], latents[2], rtol=1e-6)
     assert plan.goal_distance == pytest.approx(0.0, abs=1e-5)  # the goal is a roadmap state
 
