@@ -51,9 +51,10 @@ flownet:                 # FAM FlowNet, masked end-point error (FabricFlowNet: A
     max_rotation_deg: 5.0
     max_shift_px: 5.0
     dihedral: false      # true: also a random quarter turn and mirror; worse on the validation goals (BENCHMARKS.md)
-  # half the training goals through the VAE, as the policy's decoded sub-goals are (train/flownet.py):
-  # trained on observed goals alone, FlowNet's place at the pick was 24.6 px off for a decoded goal
-  decoded_goal_probability: 0.5
+  # a quarter of the training goals through the VAE, as the policy's decoded sub-goals are
+  # (train/flownet.py): trained on observed goals alone, FlowNet's place at the pick was 24.6 px off
+  # for a decoded goal; 0.25 rather than 0.5 on the validation goals (BENCHMARKS.md)
+  decoded_goal_probability: 0.25
   decoded_goal: reconstruction  # node: the goal's nearest roadmap node decoded instead; worse on the validation goals (BENCHMARKS.md)
 
 picknet:                 # FAM PickNet on ground-truth flow, BCE (FabricFlowNet: Adam 1e-4)

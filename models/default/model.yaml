@@ -108,8 +108,8 @@ lsr:
   wall_time_s: 11.36
 flownet:
   file: flownet.pt
-  command: defnet train flownet --data /work/data/sim_v2 --out /work/data/model_v4
-  trained_utc: '2026-12-14T11:23:20+00:00'
+  command: defnet train flownet --data /work/data/sim_v2 --out /work/data/model_v16 --config /work/data/flownet_p25.yaml
+  trained_utc: '2026-12-15T03:10:09+00:00'
   data: {folder: /work/data/sim_v2, fingerprint: 'sha256:08859693e7be9dfc+vae-sha256:1e3ea7768e39a74b', transitions: 3908,
     episodes: 864, train_episodes: 777, val_episodes: 87, train_samples: 1744, val_samples: 208}
   config:
@@ -126,12 +126,14 @@ flownet:
       widths: [8, 16, 32, 64, 128]
       batch_norm: true
       max_height_m: 0.05
-    augment: {probability: 0.9, max_rotation_deg: 5.0, max_shift_px: 5.0}
-    decoded_goal_probability: 0.5
+    augment: {probability: 0.9, max_rotation_deg: 5.0, max_shift_px: 5.0, dihedral: false}
+    decoded_goal_probability: 0.25
+    decoded_goal: reconstruction
+    motion_weight_px: 0.0
   epochs: 30
-  best_epoch: 29
-  wall_time_s: 945.81
-  wall_time_per_epoch_s: 31.527
+  best_epoch: 27
+  wall_time_s: 991.08
+  wall_time_per_epoch_s: 33.036
   device: cpu
   processes: 1
-  validation: {loss: 2.917826799245981}
+  validation: {loss: 2.929129490485558}

@@ -15,7 +15,7 @@ def test_the_shipped_file_gives_every_section():
     flownet = load_part_config("flownet")
     assert (flownet.lr, flownet.weight_decay, flownet.model.image_size) == (1e-3, 1e-4, 200)  # FabricFlowNet
     assert flownet.augment.probability == 0.9
-    assert flownet.decoded_goal_probability == 0.5 and FlowNetTrainConfig().decoded_goal_probability == 0.0
+    assert flownet.decoded_goal_probability == 0.25 and FlowNetTrainConfig().decoded_goal_probability == 0.0
     assert load_part_config("picknet").lr == 1e-4
     assert load_part_config("apm").model.latent_dim == vae.model.latent_dim
     assert load_part_config("lsr").roadmap.c_max == 80

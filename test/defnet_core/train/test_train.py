@@ -235,7 +235,7 @@ def test_flownet_training_loss_weights_pixels_by_their_motion_when_configured(ti
 
 
 def test_flownet_on_decoded_goals_names_the_vae_it_learnt_from(trained_folder):
-    # config/train.yaml decodes half the goals: the checkpoint's data names the VAE as well as the shards
+    # config/train.yaml decodes a quarter of the goals: the checkpoint's data names the VAE as well as the shards
     assert card(trained_folder)["flownet"]["data"]["fingerprint"].endswith(
         card(trained_folder)["apm"]["data"]["fingerprint"].split("+")[1])
     assert FlowNetPart(load_part_config("flownet", overrides={"decoded_goal_probability": 0.0})).fingerprint(
@@ -277,7 +277,7 @@ def test_the_apm_needs_a_trained_vae(tiny_data, tiny_config, tmp_path):
 
 
 def test_flownet_with_decoded_goals_needs_a_trained_vae(tiny_data, tiny_config, tmp_path):
-    with pytest.raises(TrainingError, match=r"flownet: decoded_goal_probability 0\.5 trains on the folder's VAE "
+    with pytest.raises(TrainingError, match=r"flownet: decoded_goal_probability 0\.25 trains on the folder's VAE "
                                             r"reconstructions, but .*vae\.pt: checkpoint not found; train the vae first"):
         train_part("flownet", tiny_data, tmp_path, tiny_config, progress=False)
 
