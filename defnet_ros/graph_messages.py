@@ -183,7 +183,7 @@ def declare_policy(node, seed: int = 0, **fam_settings) -> tuple[DeFNetPolicy, W
 def split_subgoals(stack: np.ndarray) -> np.ndarray:
     """/defnet/subgoal's image, the plan's sub-goals stacked top to bottom, as (n, S, S)."""
     rows, side = stack.shape
-    if side == 0 or rows % side:
+    if side == 0 or rows == 0 or rows % side:
         raise ImageFormatError(f"sub-goal image of {rows}x{side} px is not a stack of {side}x{side} sub-goals")
     return stack.reshape(rows // side, side, side)
 

@@ -16,8 +16,8 @@ FlowNet is trained after it, and its checkpoint names that VAE (fingerprint).
 ``decoded_goal: node`` replaces the goal with the decoded mean of its nearest roadmap node instead
 (nearest in L1, as Roadmap.nearest_node): exactly the image the policy hands the FAM for an
 intermediate sub-goal, a node mean over the states of one cluster rather than a reconstruction of
-the goal itself (held-out EPE 4.19 px on node goals against 3.01 on reconstructions for the FlowNet
-trained on reconstructions, quality.json). The roadmap is then the folder's too (lsr.npz, built
+the goal itself (held-out EPE 4.31 px on node goals against 3.13 on reconstructions for the shipped
+FlowNet, trained on reconstructions; quality.json). The roadmap is then the folder's too (lsr.npz, built
 before FlowNet by `defnet train all`) and the fingerprint names it as well.
 """
 

@@ -16,9 +16,9 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from defnet_core.policy import DeFNetPolicy, PolicyConfig
-from defnet_ros.conversions import numpy_to_image, pose_array_to_points
+from defnet_ros.conversions import ImageFormatError, numpy_to_image, pose_array_to_points
 from defnet_ros.fam_proposer import FamProposer
-from defnet_ros.graph_messages import ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC
+from defnet_ros.graph_messages import ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC, split_subgoals
 from defnet_ros.testing import Peer, header
 
 BUFFER = 3
@@ -148,3 +148,11 @@ def test_a_sub_goal_image_that_is_no_stack_of_squares_is_answered_with_an_empty_
     graph.subgoals.publish(numpy_to_image(np.concatenate([folded, folded[:50]]), "32FC1", header(6)))
 
     assert action_for(graph, 6).poses == []
+
+
+def test_split_subgoals_names_an_image_that_is_no_stack():
+    stack = np.arange(2 * 3 * 3, dtype=np.float32).reshape(6, 3)
+    np.testing.assert_array_equal(split_subgoals(stack)[1], stack[3:])
+    for shape in [(5, 3), (0, 3)]:
+        with pytest.raises(ImageFormatError, match=rf"sub-goal image of {shape[0]}x3 px is not a stack of 3x3"):
+            split_subgoals(np.zeros(shape, np.float32))
