@@ -9,6 +9,7 @@ import numpy as np
 import torch
 from torch.utils.data import DataLoader, Dataset
 
+from defnet_core.lsr import Roadmap
 from defnet_core.models.checkpoint import load_model
 from defnet_core.models.vae import ResNetVAE
 from defnet_core.train.model_dir import part_path
@@ -18,6 +19,15 @@ def load_vae(model_dir, device: torch.device | str = "cpu") -> ResNetVAE:
     """``<model_dir>/vae.pt`` in eval mode (CheckpointError naming the file when missing or bad)."""
     vae, _ = load_model(part_path(model_dir, "vae"), "vae")
     return vae.to(device)
+
+
+@torch.no_grad()
+def decoded_nearest_nodes(vae: ResNetVAE, roadmap: Roadmap, height_maps: torch.Tensor) -> torch.Tensor:
+    """(B, S, S) height maps -> the decoded mean of the roadmap node nearest each one's latent
+    (Roadmap.nearest_node), at the same size: what the policy hands the FAM as an intermediate sub-goal."""
+    nodes = [roadmap.nearest_node(z) for z in vae.encode(height_maps)[0].double().cpu().numpy()]
+    z = torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32, device=height_maps.device)
+    return vae.decode_to_height_maps(z, height_maps.shape[-1])
 
 
 def vae_fingerprint(model_dir) -> str:

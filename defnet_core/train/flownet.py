@@ -32,7 +32,7 @@ from defnet_core.data.datasets import FlowDataset
 from defnet_core.models.checkpoint import CheckpointError
 from defnet_core.models.flownet import masked_epe_loss
 from defnet_core.train.config import FlowNetTrainConfig
-from defnet_core.train.encode import load_vae, vae_fingerprint
+from defnet_core.train.encode import decoded_nearest_nodes, load_vae, vae_fingerprint
 from defnet_core.train.loop import Part
 from defnet_core.lsr import Roadmap
 from defnet_core.train.model_dir import ROADMAP_FILE, TrainingError
@@ -49,7 +49,7 @@ class FlowNetPart(Part):
     name = "flownet"
     config: FlowNetTrainConfig
     vae = None  # the model folder's VAE when goals are decoded
-    node_latents = None  # (N, D) its roadmap's node means when goals are nodes
+    roadmap = None  # the model folder's roadmap when goals are nodes
 
     def datasets(self, train, val, model_dir, device):
         check_image_size(self.name, self.config.model.image_size, train.workspace.image_size_px)
@@ -61,18 +61,9 @@ class FlowNetPart(Part):
                                     f"the folder's VAE reconstructions, but {exc}; train the vae first, or set "
                                     f"flownet.decoded_goal_probability: 0") from exc
             if self.config.decoded_goal == "node":
-                self.node_latents = torch.as_tensor(self.roadmap(model_dir).node_latents, dtype=torch.float32,
-                                                    device=device)
+                self.roadmap = load_roadmap(model_dir)
         return (FlowDataset(train, augment_config=self.config.augment, seed=self.config.seed),
                 FlowDataset(val, augment_config=None))
-
-    def roadmap(self, model_dir) -> Roadmap:
-        path = Path(model_dir) / ROADMAP_FILE
-        if not path.is_file():
-            raise TrainingError(f"flownet: decoded_goal node trains on the folder's roadmap nodes, but {str(path)!r} "
-                                f"does not exist; run `defnet build-lsr` first, or set flownet.decoded_goal: "
-                                f"reconstruction")
-        return Roadmap.load(path)
 
     def fingerprint(self, data, model_dir):
         if self.config.decoded_goal_probability == 0:
@@ -103,8 +94,14 @@ class FlowNetPart(Part):
         return inputs
 
     def decoded(self, goals: torch.Tensor) -> torch.Tensor:
-        if self.node_latents is None:
+        if self.roadmap is None:
             return self.vae.round_trip(goals)
-        latents = self.vae.encode(goals)[0]
-        nearest = torch.cdist(latents, self.node_latents, p=1).argmin(dim=1)
-        return self.vae.decode_to_height_maps(self.node_latents[nearest], goals.shape[-1])
+        return decoded_nearest_nodes(self.vae, self.roadmap, goals)
+
+
+def load_roadmap(model_dir) -> Roadmap:
+    path = Path(model_dir) / ROADMAP_FILE
+    if not path.is_file():
+        raise TrainingError(f"flownet: decoded_goal node trains on the folder's roadmap nodes, but {str(path)!r} "
+                            f"does not exist; run `defnet build-lsr` first, or set flownet.decoded_goal: reconstruction")
+    return Roadmap.load(path)

@@ -47,7 +47,7 @@ from defnet_core.models.checkpoint import load_model
 from defnet_core.models.flownet import flip_averaged_flow, masked_epe_loss
 from defnet_core.models.picknet import flow_at_pick, pick_and_place_from_flow
 from defnet_core.policy import PolicyConfig
-from defnet_core.train.encode import load_vae
+from defnet_core.train.encode import decoded_nearest_nodes, load_vae
 from defnet_core.train.flownet import check_image_size
 from defnet_core.train.loop import resolve_device
 from defnet_core.train.model_dir import ROADMAP_FILE, TrainingError, load_index, part_path, read_column, recorded_split
@@ -262,9 +262,7 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
     flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if fam.flip_average else flownet
 
     def node_goal(goals):
-        nodes = [roadmap.nearest_node(z) for z in vae.encode(goals)[0].double().cpu().numpy()]
-        z = torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32, device=torch_device)
-        return vae.decode_to_height_maps(z, goals.shape[-1])
+        return decoded_nearest_nodes(vae, roadmap, goals)
 
     for suffix, goal in (("", None), ("_decoded_goal", vae.round_trip), ("_node_goal", node_goal)):
         @torch.no_grad()

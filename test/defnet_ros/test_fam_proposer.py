@@ -24,15 +24,22 @@ from defnet_ros.testing import Peer, header
 BUFFER = 3
 
 
-@pytest.fixture
-def graph(model_dir):
-    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("buffer_size", value=BUFFER)]
+def proposer_graph(model_dir, **parameters) -> Peer:
+    """The proposer on ``model_dir`` with ``parameters``, a peer publishing observations and sub-goals
+    and listening to the actions, once the proposer subscribes."""
+    overrides = [Parameter("model_dir", value=str(model_dir))] + [Parameter(k, value=v) for k, v in parameters.items()]
     graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
     graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
     graph.subgoals = graph.peer.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
     graph.actions = graph.listen(ACTION_TOPIC, PoseArray, RELIABLE)
     graph.spin_until(lambda: graph.observations.get_subscription_count() and graph.subgoals.get_subscription_count(),
                      what="the proposer's subscriptions")
+    return graph
+
+
+@pytest.fixture
+def graph(model_dir):
+    graph = proposer_graph(model_dir, buffer_size=BUFFER)
     yield graph
     graph.close()
 
@@ -76,9 +83,7 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
 
 def test_the_place_rule_is_a_parameter(model_dir, towels):
     flat, folded = towels
-    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("place_radius_px", value=0.0),
-                 Parameter("flip_average", value=False)]
-    graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
+    graph = proposer_graph(model_dir, place_radius_px=0.0, flip_average=False)
     try:
         assert graph.node.policy.config.place_radius_px == 0.0 and not graph.node.policy.config.flip_average
         expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0, place_radius_px=0.0,
@@ -123,19 +128,13 @@ def test_the_action_is_towards_the_first_sub_goal_not_reached(model_dir, towels,
     # last one (the goal), or with the skip off towards the first
     flat, folded = towels
     subgoals = np.stack([np.roll(folded, 20, axis=1), folded])
-    overrides = [Parameter("model_dir", value=str(model_dir)), Parameter("min_action_px", value=1000.0),
-                 Parameter("skip_reached_subgoals", value=skip)]
-    graph = Peer(lambda context: FamProposer(context=context, parameter_overrides=overrides))
-    graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
-    graph.subgoals = graph.peer.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
-    graph.actions = graph.listen(ACTION_TOPIC, PoseArray, RELIABLE)
+    graph = proposer_graph(model_dir, min_action_px=1000.0, skip_reached_subgoals=skip)
     try:
-        graph.spin_until(lambda: graph.subgoals.get_subscription_count(), what="the proposer's subscriptions")
         send_observation(graph, flat, 4)
         graph.subgoals.publish(numpy_to_image(np.concatenate(subgoals), "32FC1", header(4)))
         grasp, place = pose_array_to_points(action_for(graph, 4))
-        expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, subgoals[towards])
-        other = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0)).act(flat, subgoals[1 - towards])
+        policy = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0))
+        expected, other = policy.act(flat, subgoals[towards]), policy.act(flat, subgoals[1 - towards])
         assert expected.place_xy.tolist() != other.place_xy.tolist()
         np.testing.assert_allclose(place[:2], [expected.place_xy[0] + 0.45, expected.place_xy[1]], atol=1e-6)
     finally:

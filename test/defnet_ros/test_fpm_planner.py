@@ -27,8 +27,8 @@ from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, 
 from defnet_ros.testing import Peer, build_tiny_model, header
 
 
-@pytest.fixture
-def graph(model_dir):
+def planner_graph(model_dir) -> Peer:
+    """The planner on ``model_dir`` and a peer publishing goals and observations, listening to its answers."""
     graph = Peer(lambda context: FpmPlanner(context=context,
                                             parameter_overrides=[Parameter("model_dir", value=str(model_dir))]))
     graph.goals = graph.peer.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
@@ -36,6 +36,12 @@ def graph(model_dir):
     graph.subgoals = graph.listen(SUBGOAL_TOPIC, Image, RELIABLE)
     graph.infos = graph.listen(PLAN_INFO_TOPIC, DiagnosticArray, RELIABLE)
     graph.pictures = graph.listen(PLAN_IMAGE_TOPIC, Image, qos_profile_sensor_data)
+    return graph
+
+
+@pytest.fixture
+def graph(model_dir):
+    graph = planner_graph(model_dir)
     yield graph
     graph.close()
 
@@ -155,13 +161,7 @@ def test_the_planner_needs_a_model_folder(tmp_path, monkeypatch):
 def test_a_two_step_plan_stacks_the_decoded_node_over_the_goal(tmp_path, towels):
     flat, folded = towels
     half = np.where(folded > 0, np.maximum(flat, folded) * 0.75, 0).astype(np.float32)  # a third chain state
-    model = build_tiny_model(tmp_path / "model", [flat, half, folded])
-    graph = Peer(lambda context: FpmPlanner(context=context,
-                                            parameter_overrides=[Parameter("model_dir", value=str(model))]))
-    graph.goals = graph.peer.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
-    graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
-    graph.infos = graph.listen(PLAN_INFO_TOPIC, DiagnosticArray, RELIABLE)
-    graph.subgoals = graph.listen(SUBGOAL_TOPIC, Image, RELIABLE)
+    graph = planner_graph(build_tiny_model(tmp_path / "model", [flat, half, folded]))
     try:
         set_goal(graph, numpy_to_image(folded, "32FC1", header(20)))
         info = ask(graph, flat, sec=21)

@@ -201,7 +201,7 @@ def test_flownet_can_see_the_decoded_node_nearest_each_chosen_goal(trained_folde
         node_images = vae.decode_to_height_maps(torch.as_tensor(roadmap.node_latents[nodes], dtype=torch.float32), 200)
     part = FlowNetPart(load_part_config("flownet", overrides={"decoded_goal_probability": 1.0, "decoded_goal": "node"}))
     part.vae = vae
-    part.node_latents = torch.as_tensor(roadmap.node_latents, dtype=torch.float32)
+    part.roadmap = roadmap
     trained_on = part.with_decoded_goals(inputs, training=True)
     torch.testing.assert_close(trained_on[:, 0], inputs[:, 0])
     torch.testing.assert_close(trained_on[:, 1], node_images)
