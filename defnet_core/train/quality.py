@@ -30,6 +30,7 @@ The split is the one recorded in model.yaml: episodes no part was trained on.
 
 from __future__ import annotations
 
+import functools
 from collections import defaultdict
 from dataclasses import dataclass
 from pathlib import Path
@@ -261,9 +262,7 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
     figures.update({name: getattr(fam, name) for name in given})
     flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if fam.flip_average else flownet
 
-    def node_goal(goals):
-        return decoded_nearest_nodes(vae, roadmap, goals)
-
+    node_goal = functools.partial(decoded_nearest_nodes, vae, roadmap)
     for suffix, goal in (("", None), ("_decoded_goal", vae.round_trip), ("_node_goal", node_goal)):
         @torch.no_grad()
         def predict(batch, goal=goal):
