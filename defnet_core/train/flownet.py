@@ -34,7 +34,7 @@ from defnet_core.models.flownet import masked_epe_loss
 from defnet_core.train.config import FlowNetTrainConfig
 from defnet_core.train.encode import decoded_nearest_nodes, load_vae, vae_fingerprint
 from defnet_core.train.loop import Part
-from defnet_core.lsr import Roadmap
+from defnet_core.lsr import Roadmap, RoadmapFileError
 from defnet_core.train.model_dir import ROADMAP_FILE, TrainingError
 
 
@@ -100,8 +100,8 @@ class FlowNetPart(Part):
 
 
 def load_roadmap(model_dir) -> Roadmap:
-    path = Path(model_dir) / ROADMAP_FILE
-    if not path.is_file():
-        raise TrainingError(f"flownet: decoded_goal node trains on the folder's roadmap nodes, but {str(path)!r} "
-                            f"does not exist; run `defnet build-lsr` first, or set flownet.decoded_goal: reconstruction")
-    return Roadmap.load(path)
+    try:
+        return Roadmap.load(Path(model_dir) / ROADMAP_FILE)
+    except RoadmapFileError as exc:  # missing or unreadable
+        raise TrainingError(f"flownet: decoded_goal node trains on the folder's roadmap nodes, but {exc}; "
+                            f"run `defnet build-lsr` first, or set flownet.decoded_goal: reconstruction") from exc

@@ -25,10 +25,11 @@ import yaml
 from defnet_core.data.datasets import TransitionIndex
 from defnet_core.data.shards import ShardError, ShardReader, scan_shards
 from defnet_core.models.checkpoint import atomic_write
+from defnet_core.policy import DeFNetPolicy
 from defnet_core.train.config import SplitConfig, config_as_data
 
 MODEL_CARD = "model.yaml"
-ROADMAP_FILE = "lsr.npz"
+ROADMAP_FILE = DeFNetPolicy.ROADMAP_FILE  # the file the policy loads the roadmap from
 CURVES_DIR = "curves"
 
 

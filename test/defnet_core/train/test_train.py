@@ -215,7 +215,7 @@ def test_flownet_on_node_goals_needs_the_folders_roadmap(scratch_folder, tiny_da
     config["flownet"]["decoded_goal"] = "node"
     other.write_text(yaml.safe_dump(config))
     with pytest.raises(TrainingError, match=r"flownet: decoded_goal node trains on the folder's roadmap nodes, but "
-                                            r"'.*lsr\.npz' does not exist; run `defnet build-lsr` first"):
+                                            r".*lsr\.npz: roadmap file not found; run `defnet build-lsr` first"):
         train_part("flownet", tiny_data, scratch_folder, other, progress=False)
 
 
