@@ -78,14 +78,24 @@ def _draw_theme(rng: np.random.Generator, config: GenerationConfig) -> str:
 
 def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tuple[np.ndarray, np.ndarray, set[int]] | None:
     """(pick, place, the corners this fold takes) in cloth-normalised coordinates, before noise, or
-    None when the theme has no fold left. A corner fold picks a free corner, and the corner it lands
-    on is taken too: picking that one would grasp the layer just laid on it and undo the fold, which
-    no goal of the library does and which makes a state's fold count a lie. With no corner free,
-    only the primitives that need none remain."""
-    weights = np.asarray(weights, dtype=np.float64).copy()
+    None when the theme has no fold left. A corner fold picks a free corner and, when it lands on a
+    corner, lands on a free one; both corners are taken. Picking a taken corner would grasp the layer
+    laid on it and undo that fold; laying a corner onto a taken corner covers the fold that took it (a
+    triangle with a corner folded in, then folded in half over that corner, looks like a triangle
+    folded in half: three folds that show as two). No goal of the library does either, and either
+    makes a state's fold count a lie that the roadmap cannot plan (BENCHMARKS.md, sim_v4). A corner
+    primitive with no such corner left is not drawn; only the primitives that need none remain."""
     free = [c for c in range(4) if c not in used_corners]
-    if not free:
-        weights[:len(CORNER_PRIMITIVES)] = 0.0
+    starts = {  # the corners each corner primitive can start from
+        "corner_to_centre": free,
+        "corner_to_opposite_corner": [c for c in free if (c + 2) % 4 in free],
+        "corner_to_edge_midpoint": free,
+        "corner_to_adjacent_corner": [c for c in free if (c + 1) % 4 in free or (c + 3) % 4 in free],
+    }
+    weights = np.asarray(weights, dtype=np.float64).copy()
+    for i, primitive in enumerate(CORNER_PRIMITIVES):
+        if not starts[primitive]:
+            weights[i] = 0.0
     if weights.sum() == 0:
         return None
     name = PRIMITIVES[rng.choice(len(PRIMITIVES), p=weights / weights.sum())]
@@ -95,14 +105,14 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tup
     if name == "random_on_cloth":
         pick = rng.uniform(0.0, 1.0, size=2)
         return pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), set()
-    corner = int(rng.choice(free))
+    corner = int(rng.choice(starts[name]))
     if name == "corner_to_centre":
         return CORNERS[corner], CENTRE, {corner}
     if name == "corner_to_opposite_corner":
         return CORNERS[corner], CORNERS[(corner + 2) % 4], {corner, (corner + 2) % 4}
     if name == "corner_to_edge_midpoint":  # one of the two edges the corner does not touch
         return CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], {corner}
-    landing = (corner + int(rng.choice([1, 3]))) % 4  # corner_to_adjacent_corner
+    landing = int(rng.choice([c for c in ((corner + 1) % 4, (corner + 3) % 4) if c in free]))  # corner_to_adjacent_corner
     return CORNERS[corner], CORNERS[landing], {corner, landing}
 
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from defnet_core.data.generate import THEMES, GenerationConfig, _draw_fold, episode_seed, generate
+from defnet_core.data.generate import CORNERS, THEMES, GenerationConfig, _draw_fold, episode_seed, generate
 from defnet_core.data.shards import ShardError, ShardReader, scan_shards
 
 CONFIG = GenerationConfig(episodes_per_shard=2, grid=9, max_folds=2)
@@ -63,6 +63,34 @@ def test_a_corner_folded_onto_takes_that_corner_too():
     assert _draw_fold(rng, triangle_later, {0, 1, 2, 3}) is None
     for _ in range(20):
         assert _draw_fold(rng, THEMES["mixed"][1], {0, 1, 2, 3})[2] == set()
+
+
+def test_a_corner_is_never_laid_onto_a_corner_folded_in():
+    rng = np.random.default_rng(0)
+    # a triangle (corner 0 onto corner 2) with corner 1 folded in: folding corner 3 onto corner 1 would
+    # cover that fold, so corner 3 to the centre is the only fold left
+    for _ in range(20):
+        pick, place, taken = _draw_fold(rng, THEMES["triangle"][1], {0, 1, 2})
+        assert (tuple(pick), tuple(place), taken) == ((0.0, 1.0), (0.5, 0.5), {3})
+    # corner 1 folded in: a diagonal fold starts only at corner 0 or 2 (corner 3 would land on 1), and an
+    # adjacent-corner fold never lands on corner 1
+    diagonal, adjacent = (0, 1, 0, 0, 0, 0), (0, 0, 0, 1, 0, 0)
+    assert {tuple(_draw_fold(rng, diagonal, {1})[0]) for _ in range(40)} == {(0.0, 0.0), (1.0, 1.0)}
+    landings = {tuple(_draw_fold(rng, adjacent, {1})[1]) for _ in range(40)}
+    assert (1.0, 0.0) not in landings and landings <= {(0.0, 0.0), (1.0, 1.0), (0.0, 1.0)}
+
+
+def test_the_goal_library_never_undoes_or_covers_a_fold():
+    """The generator's rule (_draw_fold) keeps every goal of config/goals.yaml drawable."""
+    from sim_bridge.goals import GoalLibrary
+
+    corner_of = {tuple(c): i for i, c in enumerate(CORNERS.tolist())}
+    for goal in GoalLibrary.load().goals.values():
+        taken = set()
+        for fold in goal.folds:
+            corners = {corner_of[p] for p in (tuple(fold.pick), tuple(fold.place)) if p in corner_of}
+            assert not corners & taken, f"{goal.name} picks or lands on a corner already folded"
+            taken |= corners
 
 
 def test_bad_config_and_missing_ray_are_clear_errors(tmp_path):
