@@ -83,8 +83,11 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tup
     laid on it and undo that fold; laying a corner onto a taken corner covers the fold that took it (a
     triangle with a corner folded in, then folded in half over that corner, looks like a triangle
     folded in half: three folds that show as two). No goal of the library does either, and either
-    makes a state's fold count a lie that the roadmap cannot plan (BENCHMARKS.md, sim_v4). A corner
-    primitive with no such corner left is not drawn; only the primitives that need none remain."""
+    makes a state's fold count a lie that the roadmap cannot plan (BENCHMARKS.md, sim_v4). An edge fold
+    lays one half of the towel on the other: a corner folded in before would end up between the layers
+    or under the new one (covered the same way), and its four corners lie in pairs on each other
+    afterwards, so it folds a towel with every corner free and takes all four. A primitive with no
+    such corner left is not drawn; random drags, which need none, remain."""
     free = [c for c in range(4) if c not in used_corners]
     starts = {  # the corners each corner primitive can start from
         "corner_to_centre": free,
@@ -96,12 +99,14 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tup
     for i, primitive in enumerate(CORNER_PRIMITIVES):
         if not starts[primitive]:
             weights[i] = 0.0
+    if used_corners:
+        weights[PRIMITIVES.index("edge_to_opposite_edge")] = 0.0
     if weights.sum() == 0:
         return None
     name = PRIMITIVES[rng.choice(len(PRIMITIVES), p=weights / weights.sum())]
     if name == "edge_to_opposite_edge":
         edge = int(rng.integers(4))
-        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set()
+        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set(range(4))
     if name == "random_on_cloth":
         pick = rng.uniform(0.0, 1.0, size=2)
         return pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), set()

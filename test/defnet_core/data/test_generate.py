@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from defnet_core.data.generate import CORNERS, THEMES, GenerationConfig, _draw_fold, episode_seed, generate
+from defnet_core.data.generate import CORNERS, EDGE_MIDPOINTS, THEMES, GenerationConfig, _draw_fold, episode_seed, generate
 from defnet_core.data.shards import ShardError, ShardReader, scan_shards
 
 CONFIG = GenerationConfig(episodes_per_shard=2, grid=9, max_folds=2)
@@ -59,10 +59,21 @@ def test_a_corner_folded_onto_takes_that_corner_too():
     left = {(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)} - {tuple(pick), tuple(place)}
     picks = {tuple(_draw_fold(rng, triangle_later, taken)[0]) for _ in range(20)}
     assert picks == left
-    # no corner free: a corner theme has no fold left, a mixed one draws edge or random folds only
+    # no corner free: a corner theme has no fold left, a mixed one draws random drags only
     assert _draw_fold(rng, triangle_later, {0, 1, 2, 3}) is None
     for _ in range(20):
         assert _draw_fold(rng, THEMES["mixed"][1], {0, 1, 2, 3})[2] == set()
+
+
+def test_an_edge_fold_needs_every_corner_free_and_takes_all_four():
+    rng = np.random.default_rng(0)
+    edge_only = (0, 0, 0, 0, 1, 0)
+    pick, place, taken = _draw_fold(rng, edge_only, set())
+    assert np.abs(pick - place).sum() == 1.0 and taken == {0, 1, 2, 3}  # one edge's middle onto the other's
+    # with one corner folded in, halving the towel would cover it: the edge fold is not drawn
+    assert _draw_fold(rng, edge_only, {2}) is None
+    for _ in range(40):
+        assert _draw_fold(rng, THEMES["mixed"][1], {2})[0].tolist() not in EDGE_MIDPOINTS.tolist()
 
 
 def test_a_corner_is_never_laid_onto_a_corner_folded_in():
