@@ -55,6 +55,7 @@ class GenerationConfig:
     no_action_pairs: bool = True
     grid: int | None = None       # vertices per side; None: config/sim.yaml's
     max_redraws: int = 10         # a fold whose pick misses the towel is drawn again this often
+    keep_folds_visible: bool = True  # no fold lands on or covers a corner folded in (_draw_fold); False: sim_v2's rule
 
     def __post_init__(self):
         require(isinstance(self.episodes_per_shard, int) and self.episodes_per_shard >= 1,
@@ -67,6 +68,8 @@ class GenerationConfig:
                 f"theme_weights must be {len(THEMES)} weights >= 0 for {tuple(THEMES)}, got {self.theme_weights!r}")
         require(0.0 <= self.pick_noise <= 0.2, f"pick_noise must be in [0, 0.2], got {self.pick_noise!r}")
         require(0.0 <= self.place_noise <= 0.2, f"place_noise must be in [0, 0.2], got {self.place_noise!r}")
+        require(isinstance(self.keep_folds_visible, bool),
+                f"keep_folds_visible must be true or false, got {self.keep_folds_visible!r}")
         require(self.grid is None or (isinstance(self.grid, int) and 3 <= self.grid <= 64),
                 f"grid must be None or an int in [3, 64], got {self.grid!r}")
 
@@ -76,7 +79,8 @@ def _draw_theme(rng: np.random.Generator, config: GenerationConfig) -> str:
     return list(THEMES)[rng.choice(len(THEMES), p=weights / weights.sum())]
 
 
-def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tuple[np.ndarray, np.ndarray, set[int]] | None:
+def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int], keep_folds_visible: bool = True
+               ) -> tuple[np.ndarray, np.ndarray, set[int]] | None:
     """(pick, place, the corners this fold takes) in cloth-normalised coordinates, before noise, or
     None when the theme has no fold left. A corner fold picks a free corner and, when it lands on a
     corner, lands on a free one; both corners are taken. Picking a taken corner would grasp the layer
@@ -87,26 +91,29 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tup
     lays one half of the towel on the other: a corner folded in before would end up between the layers
     or under the new one (covered the same way), and its four corners lie in pairs on each other
     afterwards, so it folds a towel with every corner free and takes all four. A primitive with no
-    such corner left is not drawn; random drags, which need none, remain."""
+    such corner left is not drawn; random drags, which need none, remain. With ``keep_folds_visible``
+    False only the picking rule holds (the generator of `sim_v2`, whose data the shipped FlowNet and
+    PickNet learned from: the same draws, so the same episodes)."""
     free = [c for c in range(4) if c not in used_corners]
+    landings = {c: [c] if c in free or not keep_folds_visible else [] for c in range(4)}  # corners a fold may land on
     starts = {  # the corners each corner primitive can start from
         "corner_to_centre": free,
-        "corner_to_opposite_corner": [c for c in free if (c + 2) % 4 in free],
+        "corner_to_opposite_corner": [c for c in free if landings[(c + 2) % 4]],
         "corner_to_edge_midpoint": free,
-        "corner_to_adjacent_corner": [c for c in free if (c + 1) % 4 in free or (c + 3) % 4 in free],
+        "corner_to_adjacent_corner": [c for c in free if landings[(c + 1) % 4] + landings[(c + 3) % 4]],
     }
     weights = np.asarray(weights, dtype=np.float64).copy()
     for i, primitive in enumerate(CORNER_PRIMITIVES):
         if not starts[primitive]:
             weights[i] = 0.0
-    if used_corners:
+    if used_corners and keep_folds_visible:
         weights[PRIMITIVES.index("edge_to_opposite_edge")] = 0.0
     if weights.sum() == 0:
         return None
     name = PRIMITIVES[rng.choice(len(PRIMITIVES), p=weights / weights.sum())]
     if name == "edge_to_opposite_edge":
         edge = int(rng.integers(4))
-        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set(range(4))
+        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set(range(4)) if keep_folds_visible else set()
     if name == "random_on_cloth":
         pick = rng.uniform(0.0, 1.0, size=2)
         return pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), set()
@@ -117,7 +124,7 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int]) -> tup
         return CORNERS[corner], CORNERS[(corner + 2) % 4], {corner, (corner + 2) % 4}
     if name == "corner_to_edge_midpoint":  # one of the two edges the corner does not touch
         return CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], {corner}
-    landing = int(rng.choice([c for c in ((corner + 1) % 4, (corner + 3) % 4) if c in free]))  # corner_to_adjacent_corner
+    landing = int(rng.choice(landings[(corner + 1) % 4] + landings[(corner + 3) % 4]))  # corner_to_adjacent_corner
     return CORNERS[corner], CORNERS[landing], {corner, landing}
 
 
@@ -176,7 +183,7 @@ def _execute_fold(cell, rng, config: GenerationConfig, weights, used_corners: se
 
     half_roi = cell.workspace.roi_side_m / 2 - 0.01
     for _ in range(config.max_redraws):
-        drawn = _draw_fold(rng, weights, used_corners)
+        drawn = _draw_fold(rng, weights, used_corners, config.keep_folds_visible)
         if drawn is None:
             return None
         pick_st, place_st, taken = drawn

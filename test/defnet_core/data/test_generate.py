@@ -91,6 +91,19 @@ def test_a_corner_is_never_laid_onto_a_corner_folded_in():
     assert (1.0, 0.0) not in landings and landings <= {(0.0, 0.0), (1.0, 1.0), (0.0, 1.0)}
 
 
+def test_without_keep_folds_visible_only_the_picking_rule_holds():
+    rng = np.random.default_rng(0)
+    # sim_v2's generator: the triangle's last corner may land on the corner folded in, an edge fold may
+    # follow a corner fold and takes no corner; a taken corner is still never picked
+    landings = {tuple(_draw_fold(rng, THEMES["triangle"][1], {0, 1, 2}, keep_folds_visible=False)[1])
+                for _ in range(40)}
+    assert landings == {(0.5, 0.5), (1.0, 0.0)}
+    pick, place, taken = _draw_fold(rng, (0, 0, 0, 0, 1, 0), {2}, keep_folds_visible=False)
+    assert pick.tolist() in EDGE_MIDPOINTS.tolist() and taken == set()
+    with pytest.raises(ValueError, match="keep_folds_visible must be true or false, got 'no'"):
+        GenerationConfig(keep_folds_visible="no")
+
+
 def test_the_goal_library_never_undoes_or_covers_a_fold():
     """The generator's rule (_draw_fold) keeps every goal of config/goals.yaml drawable."""
     from sim_bridge.goals import GoalLibrary
