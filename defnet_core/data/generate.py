@@ -55,7 +55,7 @@ class GenerationConfig:
     no_action_pairs: bool = True
     grid: int | None = None       # vertices per side; None: config/sim.yaml's
     max_redraws: int = 10         # a fold whose pick misses the towel is drawn again this often
-    keep_folds_visible: bool = True  # no fold lands on or covers a corner folded in (_draw_fold); False: sim_v2's rule
+    keep_folds_visible: bool = False  # True: no fold lands on or covers a corner folded in either (_draw_fold)
 
     def __post_init__(self):
         require(isinstance(self.episodes_per_shard, int) and self.episodes_per_shard >= 1,
@@ -79,21 +79,20 @@ def _draw_theme(rng: np.random.Generator, config: GenerationConfig) -> str:
     return list(THEMES)[rng.choice(len(THEMES), p=weights / weights.sum())]
 
 
-def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int], keep_folds_visible: bool = True
+def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int], keep_folds_visible: bool = False
                ) -> tuple[np.ndarray, np.ndarray, set[int]] | None:
     """(pick, place, the corners this fold takes) in cloth-normalised coordinates, before noise, or
-    None when the theme has no fold left. A corner fold picks a free corner and, when it lands on a
-    corner, lands on a free one; both corners are taken. Picking a taken corner would grasp the layer
-    laid on it and undo that fold; laying a corner onto a taken corner covers the fold that took it (a
-    triangle with a corner folded in, then folded in half over that corner, looks like a triangle
-    folded in half: three folds that show as two). No goal of the library does either, and either
-    makes a state's fold count a lie that the roadmap cannot plan (BENCHMARKS.md, sim_v4). An edge fold
-    lays one half of the towel on the other: a corner folded in before would end up between the layers
-    or under the new one (covered the same way), and its four corners lie in pairs on each other
-    afterwards, so it folds a towel with every corner free and takes all four. A primitive with no
-    such corner left is not drawn; random drags, which need none, remain. With ``keep_folds_visible``
-    False only the picking rule holds (the generator of `sim_v2`, whose data the shipped FlowNet and
-    PickNet learned from: the same draws, so the same episodes)."""
+    None when the theme has no fold left. A corner fold picks a free corner, and the corners it
+    touches are taken: picking a taken corner would grasp the layer laid on it and undo that fold, which
+    no goal of the library does. With ``keep_folds_visible`` a fold also never covers a folded-in
+    corner: a corner fold lands only on a free corner (a triangle with a corner folded in, then folded
+    in half over that corner, looks like a triangle folded in half: three folds that show as two), and
+    an edge fold, which lays one half of the towel on the other, halves a towel with every corner free
+    and takes all four (a corner folded in before would end up between the layers or under the new
+    one, and its corners lie in pairs on each other afterwards). Covered folds make a state's fold
+    count a lie the roadmap cannot plan (BENCHMARKS.md, sim_v5); the shipped model's data was made
+    without the option (the same draws as before it existed). A primitive with no such corner left is
+    not drawn; random drags, which need none, remain."""
     free = [c for c in range(4) if c not in used_corners]
     landings = {c: [c] if c in free or not keep_folds_visible else [] for c in range(4)}  # corners a fold may land on
     starts = {  # the corners each corner primitive can start from

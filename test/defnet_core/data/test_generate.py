@@ -59,42 +59,44 @@ def test_a_corner_folded_onto_takes_that_corner_too():
     left = {(0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0)} - {tuple(pick), tuple(place)}
     picks = {tuple(_draw_fold(rng, triangle_later, taken)[0]) for _ in range(20)}
     assert picks == left
-    # no corner free: a corner theme has no fold left, a mixed one draws random drags only
+    # no corner free: a corner theme has no fold left, a mixed one draws edge folds or random drags
     assert _draw_fold(rng, triangle_later, {0, 1, 2, 3}) is None
     for _ in range(20):
         assert _draw_fold(rng, THEMES["mixed"][1], {0, 1, 2, 3})[2] == set()
 
 
-def test_an_edge_fold_needs_every_corner_free_and_takes_all_four():
+def test_keeping_folds_visible_an_edge_fold_needs_every_corner_free_and_takes_all_four():
     rng = np.random.default_rng(0)
     edge_only = (0, 0, 0, 0, 1, 0)
-    pick, place, taken = _draw_fold(rng, edge_only, set())
+    pick, place, taken = _draw_fold(rng, edge_only, set(), keep_folds_visible=True)
     assert np.abs(pick - place).sum() == 1.0 and taken == {0, 1, 2, 3}  # one edge's middle onto the other's
     # with one corner folded in, halving the towel would cover it: the edge fold is not drawn
-    assert _draw_fold(rng, edge_only, {2}) is None
+    assert _draw_fold(rng, edge_only, {2}, keep_folds_visible=True) is None
     for _ in range(40):
-        assert _draw_fold(rng, THEMES["mixed"][1], {2})[0].tolist() not in EDGE_MIDPOINTS.tolist()
+        pick = _draw_fold(rng, THEMES["mixed"][1], {2}, keep_folds_visible=True)[0]
+        assert pick.tolist() not in EDGE_MIDPOINTS.tolist()
 
 
-def test_a_corner_is_never_laid_onto_a_corner_folded_in():
+def test_keeping_folds_visible_a_corner_is_never_laid_onto_a_corner_folded_in():
     rng = np.random.default_rng(0)
     # a triangle (corner 0 onto corner 2) with corner 1 folded in: folding corner 3 onto corner 1 would
     # cover that fold, so corner 3 to the centre is the only fold left
     for _ in range(20):
-        pick, place, taken = _draw_fold(rng, THEMES["triangle"][1], {0, 1, 2})
+        pick, place, taken = _draw_fold(rng, THEMES["triangle"][1], {0, 1, 2}, keep_folds_visible=True)
         assert (tuple(pick), tuple(place), taken) == ((0.0, 1.0), (0.5, 0.5), {3})
     # corner 1 folded in: a diagonal fold starts only at corner 0 or 2 (corner 3 would land on 1), and an
     # adjacent-corner fold never lands on corner 1
     diagonal, adjacent = (0, 1, 0, 0, 0, 0), (0, 0, 0, 1, 0, 0)
-    assert {tuple(_draw_fold(rng, diagonal, {1})[0]) for _ in range(40)} == {(0.0, 0.0), (1.0, 1.0)}
-    landings = {tuple(_draw_fold(rng, adjacent, {1})[1]) for _ in range(40)}
+    starts = {tuple(_draw_fold(rng, diagonal, {1}, keep_folds_visible=True)[0]) for _ in range(40)}
+    assert starts == {(0.0, 0.0), (1.0, 1.0)}
+    landings = {tuple(_draw_fold(rng, adjacent, {1}, keep_folds_visible=True)[1]) for _ in range(40)}
     assert (1.0, 0.0) not in landings and landings <= {(0.0, 0.0), (1.0, 1.0), (0.0, 1.0)}
 
 
-def test_without_keep_folds_visible_only_the_picking_rule_holds():
+def test_by_default_only_the_picking_rule_holds():
     rng = np.random.default_rng(0)
-    # sim_v2's generator: the triangle's last corner may land on the corner folded in, an edge fold may
-    # follow a corner fold and takes no corner; a taken corner is still never picked
+    # the shipped model's data (sim_v2): the triangle's last corner may land on the corner folded in, an
+    # edge fold may follow a corner fold and takes no corner; a taken corner is still never picked
     landings = {tuple(_draw_fold(rng, THEMES["triangle"][1], {0, 1, 2}, keep_folds_visible=False)[1])
                 for _ in range(40)}
     assert landings == {(0.5, 0.5), (1.0, 0.0)}
