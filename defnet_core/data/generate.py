@@ -94,12 +94,16 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int], keep_f
     without the option (the same draws as before it existed). A primitive with no such corner left is
     not drawn; random drags, which need none, remain."""
     free = [c for c in range(4) if c not in used_corners]
-    landings = {c: [c] if c in free or not keep_folds_visible else [] for c in range(4)}  # corners a fold may land on
+    landable = set(free) if keep_folds_visible else set(range(4))  # the corners a corner fold may land on
+
+    def adjacent_landings(corner):
+        return [c for c in ((corner + 1) % 4, (corner + 3) % 4) if c in landable]
+
     starts = {  # the corners each corner primitive can start from
         "corner_to_centre": free,
-        "corner_to_opposite_corner": [c for c in free if landings[(c + 2) % 4]],
+        "corner_to_opposite_corner": [c for c in free if (c + 2) % 4 in landable],
         "corner_to_edge_midpoint": free,
-        "corner_to_adjacent_corner": [c for c in free if landings[(c + 1) % 4] + landings[(c + 3) % 4]],
+        "corner_to_adjacent_corner": [c for c in free if adjacent_landings(c)],
     }
     weights = np.asarray(weights, dtype=np.float64).copy()
     for i, primitive in enumerate(CORNER_PRIMITIVES):
@@ -123,7 +127,7 @@ def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int], keep_f
         return CORNERS[corner], CORNERS[(corner + 2) % 4], {corner, (corner + 2) % 4}
     if name == "corner_to_edge_midpoint":  # one of the two edges the corner does not touch
         return CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], {corner}
-    landing = int(rng.choice(landings[(corner + 1) % 4] + landings[(corner + 3) % 4]))  # corner_to_adjacent_corner
+    landing = int(rng.choice(adjacent_landings(corner)))  # corner_to_adjacent_corner
     return CORNERS[corner], CORNERS[landing], {corner, landing}
 
 
