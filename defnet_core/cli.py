@@ -62,7 +62,8 @@ def _bench(args) -> int:
 
 def _policy_flags(args) -> dict:
     """The policy settings given on the command line; the ones left out keep PolicyConfig's defaults."""
-    names = ("extra_actions", "place_radius_px", "place_gain", "flip_average", "skip_reached_subgoals")
+    names = ("extra_actions", "place_radius_px", "place_gain", "flip_average", "skip_reached_subgoals",
+             "sharpen_subgoals_m")
     return {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
 
 
@@ -273,6 +274,9 @@ def build_parser() -> argparse.ArgumentParser:
                           help="the IIM's action: towards the plan's first sub-goal the FAM still moves the towel "
                                "for, at least --min-action-px (default on; --no-skip-reached-subgoals: the first "
                                "sub-goal's, the paper's)")
+    evaluate.add_argument("--sharpen-subgoals-m", type=float, default=None,
+                          help="the FPM's sub-goals: a decoded one takes the start's, else the goal's, height "
+                               "wherever it lies within this many metres of it (default 0.003; 0: as decoded)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

@@ -4,7 +4,9 @@
   all shortest paths between their nearest nodes and one is drawn at random (seeded); the paper's
   plan G = <I_0 = I_start, I_1 ... I_{n-1}, I_n = I_goal> is the decoded intermediate nodes followed
   by the goal image itself (Sec. "Method overview": the start and goal states are combined with the
-  planned intermediate states). Start node == goal node gives the empty plan.
+  planned intermediate states). Start node == goal node gives the empty plan. A decoded sub-goal
+  takes the observed start's, else the goal's, heights wherever it agrees with them
+  (``sharpen_subgoals_m``, :func:`sharpen_subgoal`).
 - FAM (``act``): FlowNet's flow from (current, sub-goal), averaged over the image's mirror flips
   (``flip_average``, models/flownet.py flip_averaged_flow: the towel folds alike in a mirrored
   frame, the trained network not quite), masked with the current cloth mask, PickNet's pick,
@@ -65,6 +67,7 @@ class PolicyConfig:
     place_gain: float = 1.0  # FAM place: pick + this times the flow read there (pick_and_place_from_flow)
     flip_average: bool = True  # FAM flow: FlowNet averaged over the image's mirror flips (flip_averaged_flow)
     skip_reached_subgoals: bool = True  # FAM: act towards the plan's first sub-goal not yet reached (act_on_plan)
+    sharpen_subgoals_m: float = 0.003  # FPM: decoded sub-goals take the start's / goal's heights within this (sharpen_subgoal)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
@@ -84,6 +87,9 @@ class PolicyConfig:
         require(isinstance(self.flip_average, bool), f"flip_average must be a bool, got {self.flip_average!r}")
         require(isinstance(self.skip_reached_subgoals, bool),
                 f"skip_reached_subgoals must be a bool, got {self.skip_reached_subgoals!r}")
+        require(isinstance(self.sharpen_subgoals_m, (int, float)) and not isinstance(self.sharpen_subgoals_m, bool)
+                and math.isfinite(self.sharpen_subgoals_m) and 0 <= self.sharpen_subgoals_m < 0.05,
+                f"sharpen_subgoals_m must be a number in [0, 0.05) m, got {self.sharpen_subgoals_m!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
@@ -103,7 +109,8 @@ class PlanResult:
     """One FPM plan: the sub-goals of the drawn shortest path, what comes after the start.
 
     Sub-goal i < n - 1 is decoded from its node's latent when first asked for (the IIM only ever
-    needs the first), the last one is the goal image itself."""
+    needs the first) and sharpened with the start and goal images (sharpen_subgoal, ``sharpen_m``;
+    0: as decoded), the last one is the goal image itself."""
 
     subgoal_latents: np.ndarray  # (n, D): the intermediate nodes' latents, then the goal's own latent
     path: list[int]  # roadmap node ids, start node .. goal node
@@ -113,6 +120,8 @@ class PlanResult:
     goal_distance: float  # L1 latent distance of the goal to its node: large for a goal the roadmap never saw
     goal_height: np.ndarray = field(repr=False)
     decode: Callable[[np.ndarray], np.ndarray] = field(repr=False)  # (B, D) latents -> (B, S, S) metres
+    start_height: np.ndarray | None = field(default=None, repr=False)  # the observation planned from
+    sharpen_m: float = 0.0  # sharpen_subgoal's tolerance; 0 (or no start_height): sub-goals as decoded
     _decoded: dict = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
@@ -133,15 +142,20 @@ class PlanResult:
         if i == len(self) - 1:
             return self.goal_height
         if i not in self._decoded:
-            self._decoded[i] = self.decode(self.subgoal_latents[i:i + 1])[0]
+            self._decoded[i] = self._sharpened(self.decode(self.subgoal_latents[i:i + 1])[0])
         return self._decoded[i]
+
+    def _sharpened(self, decoded: np.ndarray) -> np.ndarray:
+        if self.sharpen_m > 0 and self.start_height is not None:
+            return sharpen_subgoal(decoded, self.start_height, self.goal_height, self.sharpen_m)
+        return decoded
 
     @property
     def subgoals(self) -> np.ndarray:
         """(n, S, S) float32: every sub-goal, the decoded intermediate nodes (in one batch) then the goal."""
         missing = [i for i in range(len(self) - 1) if i not in self._decoded]
         if missing:
-            self._decoded.update(zip(missing, self.decode(self.subgoal_latents[missing])))
+            self._decoded.update(zip(missing, map(self._sharpened, self.decode(self.subgoal_latents[missing]))))
         return np.stack([self.subgoal(i) for i in range(len(self))]) if len(self) else np.zeros((0, *self.goal_height.shape), np.float32)
 
 
@@ -307,7 +321,8 @@ class DeFNetPolicy:
         return PlanResult(subgoal_latents=latents, path=list(plan.chosen), n_shortest_paths=len(plan.paths),
                           start_node=plan.start_node, goal_node=plan.goal_node,
                           goal_distance=float(np.abs(self.roadmap.node_latents[plan.goal_node] - z_goal).sum()),
-                          goal_height=goal_height, decode=self.decode)
+                          goal_height=goal_height, decode=self.decode, start_height=current,
+                          sharpen_m=self.config.sharpen_subgoals_m)
 
     # --- FAM ----------------------------------------------------------------------------------------
     @torch.inference_mode()
@@ -364,6 +379,26 @@ class DeFNetPolicy:
         """One FPM + FAM step: the plan and the IIM's action for it (act_on_plan; None: plan empty)."""
         plan = self.plan(observation, goal)
         return plan, (None if plan.is_empty else self.act_on_plan(observation, plan)[1])
+
+
+def sharpen_subgoal(decoded: np.ndarray, start: np.ndarray, goal: np.ndarray, tolerance_m: float) -> np.ndarray:
+    """A decoded sub-goal (S, S) with the observed start's heights wherever it lies within
+    ``tolerance_m`` of them, else the goal's wherever it lies within that of the goal's.
+
+    A roadmap node's decode is the mean of many episodes' states, blurred by their pick and place
+    noise and start poses (model card: IoU 0.823 for intermediate nodes), and FlowNet errs more
+    towards it than towards an observed goal (4.3 against 2.6 px). Where the sub-goal shows what an
+    observed image shows, what the next fold leaves alone (the start) or what is already as the goal
+    wants it (the folded-in corner's empty table, the flap where the goal has it), the observed image
+    is the sharper picture of the same state, in the pose the error is measured against. The start
+    wins where both agree: the fold leaves those parts where they are. The tolerance, 3 mm, is under
+    half a layer (8 mm, config/sim.yaml), so a pixel whose layer count differs keeps its decode."""
+    sharpened = np.array(decoded, dtype=np.float32, copy=True)
+    near_goal = np.abs(decoded - goal) < tolerance_m
+    sharpened[near_goal] = goal[near_goal]
+    near_start = np.abs(decoded - start) < tolerance_m
+    sharpened[near_start] = start[near_start]
+    return sharpened
 
 
 def checked_height_map(value, name: str, image_size: int) -> np.ndarray:

@@ -30,7 +30,7 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 
 from defnet_core.lsr import NoPathError
-from defnet_core.policy import PolicyInputError
+from defnet_core.policy import PolicyConfig, PolicyInputError
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, numpy_to_image
 from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, LATEST_SENSOR, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC,
                                        PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC, GoalDecoder, GoalImageError,
@@ -42,7 +42,10 @@ class FpmPlanner(Node):
     def __init__(self, **node_kwargs):
         super().__init__("fpm_planner", **node_kwargs)
         seed = declare(self, "seed", 0, "seed of the draw among shortest paths", 0, 2**31 - 1)
-        self.policy, workspace, kinect = declare_policy(self, seed)
+        sharpen_m = declare(self, "sharpen_subgoals_m", PolicyConfig.sharpen_subgoals_m,
+                            "FPM: a decoded sub-goal takes the observation's, else the goal's, height wherever it "
+                            "lies within this of it (m; 0: as decoded)", 0.0, 0.049)
+        self.policy, workspace, kinect = declare_policy(self, seed, sharpen_subgoals_m=sharpen_m)
         self.publish_plan_image = declare(self, "publish_plan_image", True, "publish /defnet/plan_image")
         self.goal_decoder = GoalDecoder(workspace, kinect)
         self.goal = None              # (S, S) height map of the latest good goal

@@ -157,10 +157,11 @@ class GoalDecoder:
         return height > self.mask_threshold_m
 
 
-def declare_policy(node, seed: int = 0, **fam_settings) -> tuple[DeFNetPolicy, WorkspaceConfig, KinectConfig]:
+def declare_policy(node, seed: int = 0, **settings) -> tuple[DeFNetPolicy, WorkspaceConfig, KinectConfig]:
     """The parameters both model nodes (fpm_planner, fam_proposer) declare, and what they load.
-    ``seed`` seeds the draw among shortest paths (the planner's parameter); ``fam_settings`` are the
-    proposer's PolicyConfig fields (place rule, flip averaging, the sub-goal skip and its threshold).
+    ``seed`` seeds the draw among shortest paths (the planner's parameter); ``settings`` are the node's
+    own PolicyConfig fields: the planner's sub-goal sharpening, the proposer's place rule, flip
+    averaging, the sub-goal skip and its threshold.
     The IIM's stop on a short action is the coordinator's, so by default the policy here keeps every
     action (min_action_px 0)."""
     model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz "
@@ -174,7 +175,7 @@ def declare_policy(node, seed: int = 0, **fam_settings) -> tuple[DeFNetPolicy, W
                           "camera YAML (depth intrinsics and mount for Kinect goals, cloth threshold)")
     model_dir = model_dir or default_model_dir()
     workspace, kinect = WorkspaceConfig.load(workspace_file), KinectConfig.load(camera_file)
-    config = PolicyConfig(**{"min_action_px": 0.0, **fam_settings}, seed=seed, device=device,
+    config = PolicyConfig(**{"min_action_px": 0.0, **settings}, seed=seed, device=device,
                           mask_threshold_m=kinect.mask_threshold_m)
     node.get_logger().info(f"model folder {model_dir}")
     return DeFNetPolicy.load(model_dir, config, workspace), workspace, kinect

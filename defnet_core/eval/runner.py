@@ -59,6 +59,7 @@ class EvalConfig:
     place_gain: float = PolicyConfig.place_gain  # the FAM's place: pick + this times the flow read there
     flip_average: bool = PolicyConfig.flip_average  # the FAM's flow averaged over the image's mirror flips
     skip_reached_subgoals: bool = PolicyConfig.skip_reached_subgoals  # the IIM's action: first sub-goal not reached
+    sharpen_subgoals_m: float = PolicyConfig.sharpen_subgoals_m  # the FPM's sub-goals: observed heights within this
     figures: bool = True
 
     def __post_init__(self):
@@ -77,7 +78,8 @@ class EvalConfig:
     def policy_config(self) -> PolicyConfig:
         return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions,
                             place_radius_px=self.place_radius_px, place_gain=self.place_gain,
-                            flip_average=self.flip_average, skip_reached_subgoals=self.skip_reached_subgoals)
+                            flip_average=self.flip_average, skip_reached_subgoals=self.skip_reached_subgoals,
+                            sharpen_subgoals_m=self.sharpen_subgoals_m)
 
     def steps_for(self, tier: int) -> int:
         return 2 * tier if self.max_steps is None else self.max_steps
@@ -287,6 +289,7 @@ def _check_run_settings(config: EvalConfig) -> None:
                 "place_radius_px": config.place_radius_px,
                 "place_gain": config.place_gain, "flip_average": config.flip_average,
                 "skip_reached_subgoals": config.skip_reached_subgoals,
+                "sharpen_subgoals_m": config.sharpen_subgoals_m,
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"

@@ -18,7 +18,7 @@ from defnet_core.models.flownet import flip_averaged_flow
 from defnet_core.models.picknet import flow_at_pick
 from defnet_core.perception import HeightMapObservation
 from defnet_core.policy import (STOP_REASONS, Action, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
-                                PolicyModelError, over_budget, run_iim)
+                                PolicyModelError, over_budget, run_iim, sharpen_subgoal)
 from defnet_core.workspace import WorkspaceConfig
 from sim_bridge.cell import SimCell
 from sim_bridge.goals import GoalLibrary
@@ -75,7 +75,7 @@ def chain(latents):
 
 
 def test_plan_is_the_roadmap_path_with_the_goal_image_last(models, chain, states, latents):
-    policy = make_policy(models, chain)
+    policy = make_policy(models, chain, sharpen_subgoals_m=0.0)  # the sub-goals as decoded
     plan = policy.plan(states[0], states[2])
     assert plan.path == [chain.nearest_node(latents[0]), chain.nearest_node(latents[1]), chain.nearest_node(latents[2])]
     assert len(set(plan.path)) == 3 and plan.n_shortest_paths == 1 and len(plan) == 2
@@ -89,6 +89,35 @@ def test_plan_is_the_roadmap_path_with_the_goal_image_last(models, chain, states
     assert np.array_equal(fresh[1], states[2].height)
     np.testing.assert_allclose(plan.subgoal_latents[-1], latents[2], rtol=1e-6)
     assert plan.goal_distance == pytest.approx(0.0, abs=1e-5)  # the goal is a roadmap state
+
+
+def test_sharpen_subgoal_takes_the_start_else_the_goal_where_the_decode_agrees_with_them():
+    decoded = np.array([[0.0081, 0.0150, 0.0120, 0.0000]], dtype=np.float32)
+    start = np.array([[0.0080, 0.0080, 0.0080, 0.0080]], dtype=np.float32)
+    goal = np.array([[0.0079, 0.0160, 0.0000, 0.0001]], dtype=np.float32)
+    sharpened = sharpen_subgoal(decoded, start, goal, 0.003)
+    # 1: within 3 mm of both: the start's; 2: of the goal only: the goal's; 3: of neither (a layer
+    # more than the start, 12 mm off the goal): as decoded; 4: the goal's empty table
+    np.testing.assert_array_equal(sharpened, np.array([[0.0080, 0.0160, 0.0120, 0.0001]], dtype=np.float32))
+    assert sharpened.dtype == np.float32 and decoded[0, 0] == np.float32(0.0081)  # the decode itself untouched
+
+
+def test_plan_sharpens_its_decoded_sub_goals_with_the_start_and_goal(models, chain, states):
+    plan = make_policy(models, chain, sharpen_subgoals_m=0.003).plan(states[0], states[2])
+    assert plan.sharpen_m == 0.003 and np.array_equal(plan.start_height, states[0].height)
+    # a decode 1 mm off the true one-corner state: the towel the fold leaves alone is the start's,
+    # the empty table where the corner was is the goal's (the start's cloth lies 8 mm away there)
+    middle = states[1].height
+    blurred = dataclasses.replace(plan, decode=lambda z: (middle + 0.001)[None], _decoded={})
+    sharpened = blurred.subgoal(0)
+    np.testing.assert_array_equal(sharpened, sharpen_subgoal(middle + 0.001, states[0].height, states[2].height, 0.003))
+    untouched = np.abs(middle - states[0].height) < 1e-4
+    assert np.array_equal(sharpened[untouched], states[0].height[untouched])
+    uncovered = (states[0].height > 0.005) & (middle == 0) & (states[2].height == 0)
+    assert uncovered.any() and (sharpened[uncovered] == 0).all()
+    assert np.array_equal(blurred.subgoals[0], sharpened) and np.array_equal(blurred.subgoal(1), states[2].height)
+    as_decoded = dataclasses.replace(blurred, sharpen_m=0.0, _decoded={})
+    np.testing.assert_allclose(as_decoded.subgoal(0), middle + 0.001)
 
 
 def test_a_goal_off_the_roadmap_reports_its_distance(models, chain, states, latents):
@@ -380,6 +409,8 @@ def test_policy_config_is_validated():
         PolicyConfig(device="tpu")
     with pytest.raises(ConfigError, match="skip_reached_subgoals must be a bool, got 'yes'"):
         PolicyConfig(skip_reached_subgoals="yes")
+    with pytest.raises(ConfigError, match=r"sharpen_subgoals_m must be a number in \[0, 0.05\) m, got -0.001"):
+        PolicyConfig(sharpen_subgoals_m=-0.001)
 
 
 def test_save_and_load_give_the_same_policy(models, chain, states, tmp_path):

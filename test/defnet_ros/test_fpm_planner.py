@@ -27,10 +27,10 @@ from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, 
 from defnet_ros.testing import Peer, build_tiny_model, header
 
 
-def planner_graph(model_dir) -> Peer:
+def planner_graph(model_dir, **parameters) -> Peer:
     """The planner on ``model_dir`` and a peer publishing goals and observations, listening to its answers."""
-    graph = Peer(lambda context: FpmPlanner(context=context,
-                                            parameter_overrides=[Parameter("model_dir", value=str(model_dir))]))
+    overrides = [Parameter("model_dir", value=str(model_dir))] + [Parameter(k, value=v) for k, v in parameters.items()]
+    graph = Peer(lambda context: FpmPlanner(context=context, parameter_overrides=overrides))
     graph.goals = graph.peer.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
     graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
     graph.subgoals = graph.listen(SUBGOAL_TOPIC, Image, RELIABLE)
@@ -78,6 +78,15 @@ def test_a_one_step_plan_gives_the_goal_as_sub_goal_with_the_observation_stamp(g
     np.testing.assert_array_equal(image_to_numpy(subgoal), folded)  # the last sub-goal is the goal itself
     picture = graph.pictures[0]
     assert (picture.encoding, picture.width, picture.height) == ("bgr8", 600, 200)
+
+
+def test_the_sharpening_of_decoded_sub_goals_is_a_planner_parameter(graph, model_dir):
+    assert graph.node.policy.config.sharpen_subgoals_m == 0.003  # PolicyConfig's, config/nodes.yaml's
+    off = planner_graph(model_dir, sharpen_subgoals_m=0.0)
+    try:
+        assert off.node.policy.config.sharpen_subgoals_m == 0.0
+    finally:
+        off.close()
 
 
 def test_the_goal_state_gives_the_empty_plan_and_no_sub_goal(graph, towels):
