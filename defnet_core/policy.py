@@ -393,12 +393,8 @@ def sharpen_subgoal(decoded: np.ndarray, start: np.ndarray, goal: np.ndarray, to
     is the sharper picture of the same state, in the pose the error is measured against. The start
     wins where both agree: the fold leaves those parts where they are. The tolerance, 3 mm, is under
     half a layer (8 mm, config/sim.yaml), so a pixel whose layer count differs keeps its decode."""
-    sharpened = np.array(decoded, dtype=np.float32, copy=True)
-    near_goal = np.abs(decoded - goal) < tolerance_m
-    sharpened[near_goal] = goal[near_goal]
-    near_start = np.abs(decoded - start) < tolerance_m
-    sharpened[near_start] = start[near_start]
-    return sharpened
+    sharpened = np.where(np.abs(decoded - goal) < tolerance_m, goal, decoded)
+    return np.where(np.abs(decoded - start) < tolerance_m, start, sharpened).astype(np.float32, copy=False)
 
 
 def checked_height_map(value, name: str, image_size: int) -> np.ndarray:
