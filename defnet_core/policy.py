@@ -120,8 +120,8 @@ class PlanResult:
     goal_distance: float  # L1 latent distance of the goal to its node: large for a goal the roadmap never saw
     goal_height: np.ndarray = field(repr=False)
     decode: Callable[[np.ndarray], np.ndarray] = field(repr=False)  # (B, D) latents -> (B, S, S) metres
-    start_height: np.ndarray | None = field(default=None, repr=False)  # the observation planned from
-    sharpen_m: float = 0.0  # sharpen_subgoal's tolerance; 0 (or no start_height): sub-goals as decoded
+    start_height: np.ndarray = field(repr=False)  # the observation planned from
+    sharpen_m: float = 0.0  # sharpen_subgoal's tolerance; 0: sub-goals as decoded
     _decoded: dict = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
@@ -146,7 +146,7 @@ class PlanResult:
         return self._decoded[i]
 
     def _sharpened(self, decoded: np.ndarray) -> np.ndarray:
-        if self.sharpen_m > 0 and self.start_height is not None:
+        if self.sharpen_m > 0:
             return sharpen_subgoal(decoded, self.start_height, self.goal_height, self.sharpen_m)
         return decoded
 
@@ -390,7 +390,8 @@ def sharpen_subgoal(decoded: np.ndarray, start: np.ndarray, goal: np.ndarray, to
     towards it than towards an observed goal (4.3 against 2.6 px). Where the sub-goal shows what an
     observed image shows, what the next fold leaves alone (the start) or what is already as the goal
     wants it (the folded-in corner's empty table, the flap where the goal has it), the observed image
-    is the sharper picture of the same state, in the pose the error is measured against. The start
+    is the sharper picture of the same state (the goal's also in the pose the error is measured
+    against). The start
     wins where both agree: the fold leaves those parts where they are. The tolerance, 3 mm, is under
     half a layer (8 mm, config/sim.yaml), so a pixel whose layer count differs keeps its decode."""
     sharpened = np.where(np.abs(decoded - goal) < tolerance_m, goal, decoded)
