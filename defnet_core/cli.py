@@ -317,6 +317,9 @@ def build_parser() -> argparse.ArgumentParser:
                          help="scale the flow read there by this (default: the policy's, 1)")
     quality.add_argument("--flip-average", action=argparse.BooleanOptionalAction, default=None,
                          help="average FlowNet over the image's mirror flips (default: as the policy does, on)")
+    quality.add_argument("--sharpen-subgoals-m", type=float, default=None,
+                         help="sharpen the decoded sub-goals within this of the start's / goal's heights "
+                              "(default: the policy's, 0.003; 0: as decoded)")
     quality.set_defaults(run=_quality)
     return parser
 

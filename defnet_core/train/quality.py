@@ -22,8 +22,9 @@
   So the shortest path compared is the episode's own order where the roadmap has it: the one whose
   node i is the node of s_i at the most positions, the seeded draw on a tie
   (``episode_order_path``). Also reported: the intermediate nodes alone (i < k; the policy's last
-  sub-goal is the goal image itself, not its node), and the seeded draw's nodes, order mismatches
-  and all.
+  sub-goal is the goal image itself, not its node), the intermediate nodes as the policy hands them
+  to the FAM (sharpened with the start s_0 and the goal s_k, PolicyConfig.sharpen_subgoals_m,
+  policy.sharpen_subgoal), and the seeded draw's nodes, order mismatches and all.
 
 The split is the one recorded in model.yaml: episodes no part was trained on.
 """
@@ -47,7 +48,7 @@ from defnet_core.metrics import mask_iou
 from defnet_core.models.checkpoint import load_model
 from defnet_core.models.flownet import flip_averaged_flow, masked_epe_loss
 from defnet_core.models.picknet import flow_at_pick, pick_and_place_from_flow
-from defnet_core.policy import PolicyConfig
+from defnet_core.policy import PolicyConfig, sharpen_subgoal
 from defnet_core.train.encode import decoded_nearest_nodes, load_vae
 from defnet_core.train.flownet import check_image_size
 from defnet_core.train.loop import resolve_device
@@ -173,16 +174,23 @@ def episode_order_path(paths: list[list[int]], state_nodes: list[int], drawn: li
 
 
 def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[np.ndarray], np.ndarray],
-                 roadmap: Roadmap, episodes: list[EpisodeStates], mask_threshold_m: float, seed: int = 0) -> dict:
+                 roadmap: Roadmap, episodes: list[EpisodeStates], mask_threshold_m: float, seed: int = 0,
+                 sharpen_m: float = 0.0) -> dict:
     """Plan length right and sub-goal IoU (see the module's docstring) for ``encode(heights (B, H, W))
-    -> latents (B, D)`` and ``decode(latents) -> heights (B, H, W)``."""
+    -> latents (B, D)`` and ``decode(latents) -> heights (B, H, W)``; ``sharpen_m`` is the policy's
+    sub-goal sharpening tolerance (0: the sharpened figure is the decoded one)."""
     rng = np.random.default_rng(seed)
     right_by_folds: dict[int, list[bool]] = defaultdict(list)
-    ious, intermediate_ious, drawn_ious, in_order, multi_fold, no_path = [], [], [], 0, 0, 0
+    ious, intermediate_ious, sharpened_ious, drawn_ious, in_order, multi_fold, no_path = [], [], [], [], 0, 0, 0
 
     def node_ious(path, states, k):
         decoded = decode(roadmap.node_latents[path[1:]])
         return [mask_iou(decoded[i - 1] > mask_threshold_m, states.masks[i]) for i in range(1, k + 1)]
+
+    def sharpened_node_ious(path, states, k):  # intermediate nodes only: the policy's last sub-goal is the goal image
+        decoded = decode(roadmap.node_latents[path[1:k]])
+        return [mask_iou(sharpen_subgoal(image, states.heights[0], states.heights[k], sharpen_m) > mask_threshold_m,
+                         states.masks[i]) for i, image in enumerate(decoded, start=1)]
 
     for states in episodes:
         latents = encode(states.heights)
@@ -202,6 +210,7 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
             path_ious = node_ious(path, states, k)
             ious += path_ious
             intermediate_ious += path_ious[:-1]
+            sharpened_ious += sharpened_node_ious(path, states, k) if sharpen_m > 0 and k > 1 else path_ious[:-1]
             drawn_ious += path_ious if path == plan.chosen else node_ious(plan.chosen, states, k)
             if k >= 2:
                 multi_fold += 1
@@ -215,6 +224,7 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
         "subgoals": len(ious),
         "subgoal_iou": float(np.mean(ious)) if ious else None,
         "subgoal_iou_intermediate": float(np.mean(intermediate_ious)) if intermediate_ious else None,
+        "subgoal_iou_intermediate_sharpened": float(np.mean(sharpened_ious)) if sharpened_ious else None,
         "subgoal_iou_drawn_path": float(np.mean(drawn_ious)) if drawn_ious else None,
         # right-length plans of two or more folds with a shortest path through every intermediate state's node
         "episode_order_among_shortest_paths": in_order / multi_fold if multi_fold else None,
@@ -223,14 +233,16 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
 
 def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None, batch_size: int = 32,
                      device: str = "cpu", seed: int = 0, place_radius_px: float | None = None,
-                     place_gain: float | None = None, flip_average: bool | None = None) -> dict:
+                     place_gain: float | None = None, flip_average: bool | None = None,
+                     sharpen_subgoals_m: float | None = None) -> dict:
     """The figures of item 11 for the model folder ``model_dir`` on the validation split of ``data_dir``.
     ``mask_threshold_m`` defaults to the observation's (config/camera.yaml, perception.KinectConfig),
-    ``place_radius_px``, ``place_gain`` and ``flip_average`` (the FAM's flow and place rule) to the
-    shipped policy's (PolicyConfig)."""
-    # the flow and place as the policy reads them; PolicyConfig checks the values before any work
-    given = {"place_radius_px": place_radius_px, "place_gain": place_gain, "flip_average": flip_average}
-    fam = PolicyConfig(**{name: value for name, value in given.items() if value is not None})
+    ``place_radius_px``, ``place_gain`` and ``flip_average`` (the FAM's flow and place rule) and
+    ``sharpen_subgoals_m`` (the FPM's sub-goal sharpening) to the shipped policy's (PolicyConfig)."""
+    # the flow, place and sub-goals as the policy reads them; PolicyConfig checks the values before any work
+    given = {"place_radius_px": place_radius_px, "place_gain": place_gain, "flip_average": flip_average,
+             "sharpen_subgoals_m": sharpen_subgoals_m}
+    policy = PolicyConfig(**{name: value for name, value in given.items() if value is not None})
     if mask_threshold_m is None:
         from defnet_core.perception import KinectConfig
 
@@ -259,8 +271,8 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
 
     flows = FlowDataset(val, augment_config=None)
     actions_px, cloth_masks = read_column(val_actions, "action_px"), read_column(val_actions, "mask_before")
-    figures.update({name: getattr(fam, name) for name in given})
-    flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if fam.flip_average else flownet
+    figures.update({name: getattr(policy, name) for name in given})
+    flow_of = (lambda pairs: flip_averaged_flow(flownet, pairs)) if policy.flip_average else flownet
 
     node_goal = functools.partial(decoded_nearest_nodes, vae, roadmap)
     for suffix, goal in (("", None), ("_decoded_goal", vae.round_trip), ("_node_goal", node_goal)):
@@ -271,8 +283,8 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
                 inputs = torch.stack([inputs[:, 0], goal(inputs[:, 1]).to(inputs.dtype)], dim=1)
             return flow_of(inputs).cpu()
 
-        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, fam.place_radius_px, batch_size,
-                                fam.place_gain)
+        errors = flow_errors_px(predict, flows, actions_px, cloth_masks, policy.place_radius_px, batch_size,
+                                policy.place_gain)
         figures[f"flownet_epe_px{suffix}"], figures[f"place_error_px_mean{suffix}"] = errors["epe"], errors["place"]
         figures[f"place_reach{suffix}"] = errors["reach"]
         figures[f"place_reach_by_direction{suffix}"] = errors["reach_by_direction"]
@@ -288,5 +300,6 @@ def held_out_quality(model_dir, data_dir, mask_threshold_m: float | None = None,
         z = torch.as_tensor(latents, dtype=torch.float32, device=torch_device)
         return vae.decode_to_height_maps(z, data_size).cpu().numpy()
 
-    figures.update(plan_quality(encode, decode, roadmap, episode_states(val), mask_threshold_m, seed))
+    figures.update(plan_quality(encode, decode, roadmap, episode_states(val), mask_threshold_m, seed,
+                                policy.sharpen_subgoals_m))
     return figures

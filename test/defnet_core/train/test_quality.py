@@ -95,7 +95,35 @@ def test_plan_quality_on_a_hand_built_chain():
     # the chain's sub-goals: k=1 -> [state 1: IoU 0.5]; k=2 -> [state 1: 0.5, state 2: 1.0]
     assert figures["subgoals"] == 3 and figures["subgoal_iou"] == pytest.approx(2 / 3)
     assert figures["subgoal_iou_intermediate"] == 0.5 and figures["subgoal_iou_drawn_path"] == pytest.approx(2 / 3)
+    assert figures["subgoal_iou_intermediate_sharpened"] == 0.5  # sharpen_m 0: as decoded
     assert figures["episode_order_among_shortest_paths"] == 1.0
+
+
+def test_the_sharpened_figure_takes_the_intermediate_sub_goals_as_the_policy_hands_them_over():
+    """The chain 0 -> 10 -> 20 of the test above; the episode's state 1 has its top half 20 mm high
+    (mean 10 mm: node 10), its goal the top half 35 mm and the bottom half 5 mm (mean 20 mm: node 20)."""
+    z0 = np.array([[0.0], [10.0], [0.0], [10.0], [20.0]])
+    z1 = np.array([[10.0], [20.0], [0.1], [10.1], [20.1]])
+    roadmap = build_roadmap(z0, z1, [1, 1, 0, 0, 0], LSRConfig(tau=1.0))
+
+    def encode(heights):
+        return heights.mean(axis=(1, 2))[:, None] * 1000.0
+
+    def decode(latents):
+        return _constant_maps(latents[:, 0] / 1000.0)
+
+    heights = np.zeros((3, 8, 8), np.float32)
+    heights[1, :4], heights[2, :4], heights[2, 4:] = 0.02, 0.035, 0.005
+    episode = EpisodeStates(0, heights, heights > THRESHOLD)  # masks: empty, top half, top half
+    figures = plan_quality(encode, decode, roadmap, [episode], THRESHOLD, sharpen_m=0.006)
+    assert figures["plan_length_right_by_folds"] == {1: 1.0, 2: 1.0}
+    # node 10 decodes to 10 mm everywhere: its mask is the whole image against the true top half, IoU 0.5;
+    # sharpened, its bottom half lies 5 mm from the goal's 5 mm and takes it, under the 5.5 mm
+    # threshold: its mask is the top half, IoU 1 (the start's 0 mm is 10 mm away everywhere)
+    assert figures["subgoal_iou_intermediate"] == 0.5
+    assert figures["subgoal_iou_intermediate_sharpened"] == 1.0
+    # the last nodes stay as decoded: k=1 node 10 (0.5), k=2 node 10 (0.5) and node 20 (20 mm, 0.5)
+    assert figures["subgoals"] == 3 and figures["subgoal_iou"] == 0.5
 
 
 def test_sub_goals_are_compared_along_the_episodes_own_fold_order():
@@ -150,6 +178,8 @@ def test_a_bad_place_radius_is_named_before_any_work(trained_folder, tiny_data, 
     assert "place_radius_px must be a finite number >= 0 px, got -1.0" in capsys.readouterr().err
     assert main(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--place-gain", "0"]) == 2
     assert "place_gain must be a finite number > 0, got 0.0" in capsys.readouterr().err
+    assert main(["quality", "--model", str(trained_folder), "--data", str(tiny_data), "--sharpen-subgoals-m", "0.5"]) == 2
+    assert "sharpen_subgoals_m must be a number in [0, 0.05) m, got 0.5" in capsys.readouterr().err
 
 
 def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validation):
@@ -164,6 +194,7 @@ def test_held_out_quality_of_the_tiny_model(trained_folder, tiny_data, validatio
     assert 0 <= figures["pick_error_px_median"] <= 200 * np.sqrt(2) and 0 <= figures["pick_within_10px"] <= 1
     assert figures["place_radius_px"] == 4.0  # the place as the shipped policy reads it
     assert figures["place_gain"] == 1.0
+    assert figures["sharpen_subgoals_m"] == 0.003  # the sub-goals as the shipped policy sharpens them
     assert figures["plans"] == len(validation.actions_only())  # one per (episode, k)
     assert 0 <= figures["plan_length_right"] <= 1
     assert set(figures["plan_length_right_by_folds"]) <= {1, 2, 3, 4}
