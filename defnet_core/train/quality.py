@@ -183,14 +183,11 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
     right_by_folds: dict[int, list[bool]] = defaultdict(list)
     ious, intermediate_ious, sharpened_ious, drawn_ious, in_order, multi_fold, no_path = [], [], [], [], 0, 0, 0
 
-    def node_ious(path, states, k):
-        decoded = decode(roadmap.node_latents[path[1:]])
-        return [mask_iou(decoded[i - 1] > mask_threshold_m, states.masks[i]) for i in range(1, k + 1)]
+    def node_ious(images, states):  # image i - 1 (node i of the path) against the mask of state s_i
+        return [mask_iou(image > mask_threshold_m, states.masks[i]) for i, image in enumerate(images, start=1)]
 
-    def sharpened_node_ious(path, states, k):  # intermediate nodes only: the policy's last sub-goal is the goal image
-        decoded = decode(roadmap.node_latents[path[1:k]])
-        return [mask_iou(sharpen_subgoal(image, states.heights[0], states.heights[k], sharpen_m) > mask_threshold_m,
-                         states.masks[i]) for i, image in enumerate(decoded, start=1)]
+    def decoded_path(path):
+        return decode(roadmap.node_latents[path[1:]])
 
     for states in episodes:
         latents = encode(states.heights)
@@ -207,11 +204,14 @@ def plan_quality(encode: Callable[[np.ndarray], np.ndarray], decode: Callable[[n
             if not right:
                 continue
             path = episode_order_path(plan.paths, state_nodes, plan.chosen)
-            path_ious = node_ious(path, states, k)
+            decoded = decoded_path(path)
+            path_ious = node_ious(decoded, states)
             ious += path_ious
             intermediate_ious += path_ious[:-1]
-            sharpened_ious += sharpened_node_ious(path, states, k) if sharpen_m > 0 and k > 1 else path_ious[:-1]
-            drawn_ious += path_ious if path == plan.chosen else node_ious(plan.chosen, states, k)
+            # the intermediate nodes as the policy hands them to the FAM (its last sub-goal is the goal image)
+            sharpened_ious += node_ious([sharpen_subgoal(image, states.heights[0], states.heights[k], sharpen_m)
+                                         for image in decoded[:-1]], states)
+            drawn_ious += path_ious if path == plan.chosen else node_ious(decoded_path(plan.chosen), states)
             if k >= 2:
                 multi_fold += 1
                 in_order += path[1:-1] == state_nodes[1:k]
