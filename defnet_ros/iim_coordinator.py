@@ -455,6 +455,8 @@ class IimCoordinator(Node):
         self.publish_status()
 
     def publish_status(self) -> None:
+        if not self.context.ok():  # a fold ended by the shutdown has no one left to tell
+            return
         with self._state:
             text = self._status
         with self._inputs:
@@ -462,13 +464,27 @@ class IimCoordinator(Node):
         self.status_pub.publish(String(data=f"{text} [{goal}]"))
 
     def publish_debug(self, current, subgoal, goal: Goal, points) -> None:
-        if not self.publish_debug_image or current is None:
+        if not self.publish_debug_image or current is None or not self.context.ok():
             return
         arrow = None
         if points is not None:
             arrow = self.workspace.table_to_pixel(self.workspace.base_to_table(points)[:, :2]) + 0.5
         picture = panels_image([("current", current), ("sub-goal", subgoal), ("goal", goal.height)], arrow)
         self.debug_pub.publish(numpy_to_image(picture, "bgr8", Header(stamp=self.get_clock().now().to_msg())))
+
+
+def shutdown_executor(executor: MultiThreadedExecutor) -> None:
+    """Shut ``executor`` down once the callbacks it has already handed to its threads have ended.
+
+    rclpy Jazzy's ``Executor.shutdown`` does not wait for them (its wait is skipped once its own
+    shut-down flag is set) and destroys the guard condition that each of them triggers when it
+    starts and ends: a callback still queued then fails with InvalidHandle inside a task nobody reads
+    (printed at exit: "The following exception was never retrieved: cannot use Destroyable ...").
+    Later rclpy waits for its thread pool itself (ros2/rclpy#1309); Jazzy's pool is only reachable
+    by its private name. Call it after the spinning has stopped, so that nothing new is queued.
+    """
+    executor._executor.shutdown(wait=True)
+    executor.shutdown()
 
 
 def main(args=None):
@@ -481,9 +497,9 @@ def main(args=None):
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
-        executor.shutdown()
+        rclpy.try_shutdown()  # first: a fold still running ends at its next wait (wait_for checks the context)
+        shutdown_executor(executor)
         node.destroy_node()
-        rclpy.try_shutdown()
 
 
 if __name__ == "__main__":

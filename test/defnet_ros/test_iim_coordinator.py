@@ -33,7 +33,7 @@ from defnet_ros.conversions import numpy_to_image, points_to_pose_array
 from defnet_ros.graph_messages import (ACTION_TOPIC, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE, GOAL_QOS,
                                        GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
                                        STEP_TIMING_TOPIC, SUBGOAL_TOPIC, PlanInfo, stamp_ns)
-from defnet_ros.iim_coordinator import IimCoordinator, StepTiming
+from defnet_ros.iim_coordinator import IimCoordinator, StepTiming, shutdown_executor
 from defnet_ros.ur5_driver import REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, result_message
 
 FLAT, FOLDED = (o.height for o in synthetic_observations(WorkspaceConfig.load().image_size_px))
@@ -172,7 +172,7 @@ class Rig:
     def close(self) -> None:
         self.stop.set()
         self.thread.join(timeout=10)
-        self.executor.shutdown()
+        shutdown_executor(self.executor)
         self.coordinator.destroy_node()
         self.peer.destroy_node()
         rclpy.try_shutdown(context=self.context)
@@ -435,4 +435,32 @@ def test_parameters_out_of_range_are_refused_naming_the_range(name, value):
         with pytest.raises(rclpy.exceptions.InvalidParameterValueException, match=name):
             IimCoordinator(context=context, parameter_overrides=[Parameter(name, value=value)])
     finally:
+        rclpy.try_shutdown(context=context)
+
+
+def test_shutdown_executor_lets_the_callbacks_already_running_end_first():
+    """Jazzy's executor.shutdown() alone returns while a pool thread still runs a callback, and
+    destroys the guard condition that callback's task triggers (InvalidHandle, never retrieved)."""
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("slow_timer", context=context)
+    started, ended = threading.Event(), threading.Event()
+
+    def slow_callback():
+        started.set()
+        time.sleep(0.3)
+        ended.set()
+
+    node.create_timer(0.01, slow_callback)
+    executor = MultiThreadedExecutor(num_threads=2, context=context)
+    executor.add_node(node)
+    try:
+        while not started.is_set():
+            executor.spin_once(timeout_sec=0.05)
+
+        shutdown_executor(executor)
+
+        assert ended.is_set()
+    finally:
+        node.destroy_node()
         rclpy.try_shutdown(context=context)
