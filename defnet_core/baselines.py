@@ -96,7 +96,7 @@ def run_ffn_no_subgoals(env: Environment, task: Task, policy: DeFNetPolicy) -> E
 
 def run_lsr_apm(env: Environment, task: Task, policy: DeFNetPolicy) -> Episode:
     return run_iim(policy, env, task.goal_observation, max_steps=task.max_steps, seed=task.seed,
-                   propose=lambda observation, plan: policy.act_apm(observation, plan.subgoal_latents[0]))
+                   propose=lambda observation, plan: (0, policy.act_apm(observation, plan.subgoal_latents[0])))
 
 
 def run_oracle(env: Environment, task: Task, policy: DeFNetPolicy | None = None) -> Episode:

@@ -63,7 +63,7 @@ def _bench(args) -> int:
 def _policy_flags(args) -> dict:
     """The policy settings given on the command line; the ones left out keep PolicyConfig's defaults."""
     names = ("extra_actions", "place_radius_px", "place_gain", "flip_average", "skip_reached_subgoals",
-             "sharpen_subgoals_m")
+             "sharpen_subgoals_m", "keep_plan")
     return {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
 
 
@@ -277,6 +277,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--sharpen-subgoals-m", type=float, default=None,
                           help="the FPM's sub-goals: a decoded one takes the start's, else the goal's, height "
                                "wherever it lies within this many metres of it (default 0.003; 0: as decoded)")
+    evaluate.add_argument("--keep-plan", action=argparse.BooleanOptionalAction, default=None,
+                          help="the IIM: a replan longer than the rest of the plan just acted on gives way to that "
+                               "rest (default on; --no-keep-plan: every replan is followed, the paper's)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

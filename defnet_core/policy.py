@@ -16,7 +16,9 @@
   when the plan is empty, when the action is shorter than ``min_action_px`` (FabricFlowNet drops
   actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why. The action is the
   FAM's towards the plan's first sub-goal not yet reached (``act_on_plan``): a sub-goal towards
-  which the FAM moves the towel less than ``min_action_px`` is one the towel already shows.
+  which the FAM moves the towel less than ``min_action_px`` is one the towel already shows. A
+  replan longer than the rest of the plan just acted on is set aside for that rest (``keep_plan``,
+  :func:`kept_plan`).
 
 No ROS and no simulator here: an environment is anything with ``observe() -> HeightMapObservation``
 and ``execute(pick_xy, place_xy)``; an ``execute`` that refuses an action raises
@@ -70,6 +72,7 @@ class PolicyConfig:
     sharpen_subgoals_m: float = 0.003  # FPM: decoded sub-goals take the start's / goal's heights within this (sharpen_subgoal)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
+    keep_plan: bool = True  # IIM: a replan longer than the rest of the plan just acted on gives way to it (kept_plan)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
     device: str = "cpu"
     mask_threshold_m: float | None = None  # cloth = height above this; None: config/camera.yaml's threshold
@@ -87,6 +90,7 @@ class PolicyConfig:
         require(isinstance(self.flip_average, bool), f"flip_average must be a bool, got {self.flip_average!r}")
         require(isinstance(self.skip_reached_subgoals, bool),
                 f"skip_reached_subgoals must be a bool, got {self.skip_reached_subgoals!r}")
+        require(isinstance(self.keep_plan, bool), f"keep_plan must be a bool, got {self.keep_plan!r}")
         require(isinstance(self.sharpen_subgoals_m, (int, float)) and not isinstance(self.sharpen_subgoals_m, bool)
                 and math.isfinite(self.sharpen_subgoals_m) and 0 <= self.sharpen_subgoals_m < 0.05,
                 f"sharpen_subgoals_m must be a number in [0, 0.05) m, got {self.sharpen_subgoals_m!r}")
@@ -122,6 +126,7 @@ class PlanResult:
     decode: Callable[[np.ndarray], np.ndarray] = field(repr=False)  # (B, D) latents -> (B, S, S) metres
     start_height: np.ndarray = field(repr=False)  # the observation planned from
     sharpen_m: float = 0.0  # sharpen_subgoal's tolerance; 0: sub-goals as decoded
+    kept: bool = False  # the rest of an earlier plan, kept over a longer replan (kept_plan)
     _decoded: dict = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
@@ -149,6 +154,14 @@ class PlanResult:
         if self.sharpen_m > 0:
             return sharpen_subgoal(decoded, self.start_height, self.goal_height, self.sharpen_m)
         return decoded
+
+    def rest(self, after: int, replan: "PlanResult") -> "PlanResult":
+        """This plan's sub-goals after sub-goal ``after``, planned from ``replan``'s observation and
+        node (its decoded sub-goals sharpened with that observation)."""
+        return PlanResult(subgoal_latents=self.subgoal_latents[after + 1:], path=[replan.start_node, *self.path[after + 2:]],
+                          n_shortest_paths=1, start_node=replan.start_node, goal_node=self.goal_node,
+                          goal_distance=self.goal_distance, goal_height=self.goal_height, decode=self.decode,
+                          start_height=replan.start_height, sharpen_m=self.sharpen_m, kept=True)
 
     @property
     def subgoals(self) -> np.ndarray:
@@ -451,7 +464,8 @@ def nearest_cloth_pixel(uv, cloth_mask: np.ndarray) -> np.ndarray:
     return np.array([u, v], dtype=np.float64)
 
 
-Proposer = Callable[[HeightMapObservation, PlanResult], Action]
+# (observation, plan) -> (index of the sub-goal acted towards, action)
+Proposer = Callable[[HeightMapObservation, PlanResult], tuple[int, Action]]
 
 
 def over_budget(first_steps: int | None, actions: int, extra_actions: int, plan_steps: int) -> str | None:
@@ -468,6 +482,24 @@ def over_budget(first_steps: int | None, actions: int, extra_actions: int, plan_
             f"(the first plan's {first_steps} step(s) + {extra_actions} extra; {actions} executed)")
 
 
+def kept_plan(previous: PlanResult, acted_on: int, replan: PlanResult) -> PlanResult:
+    """The plan the IIM follows after an action towards ``previous``'s sub-goal ``acted_on``: the
+    replan, unless it is longer than what ``previous`` has left after that sub-goal, then that rest.
+
+    A replan that grows says the roadmap put the new observation on a node off the path, not that
+    the towel needs more folds: after a first corner folded in, a towel whose state sits on a
+    sibling of the planned node (states of one fold split between two clusters, BENCHMARKS.md "Why
+    the roadmap planned about 88 % right") is 4-5 steps from the all-corners goal where the plan has
+    3 left, and the budget ends the fold. The rest of the plan still holds the folds to make. An
+    empty replan (the goal's node reached) and one of no more steps than the rest are followed: the
+    IIM's replanning, which mends a fold that went elsewhere, is kept wherever it does not lengthen
+    the way. Chosen by closed-loop runs on the validation goals (BENCHMARKS.md, "The IIM's stops")."""
+    left = len(previous) - acted_on - 1
+    if replan.is_empty or left < 1 or len(replan) <= left:
+        return replan
+    return previous.rest(acted_on, replan)
+
+
 def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None = None, seed: int | None = None,
             propose: Proposer | None = None) -> Episode:
     """The IIM loop (paper, Sec. "Iterative interactive module"): plan from the current observation,
@@ -476,7 +508,8 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     Its stops: the plan is empty, the action is too short, ``max_steps`` actions, and one of ours,
     ``action_budget`` (over_budget): the episode may spend as many actions as its first plan had
     steps plus the config's ``extra_actions`` (default 1), and once the first plan's steps are spent
-    a replan is followed only if it fits in the actions left. The IIM retries a fold that did not
+    a replan is followed only if it fits in the actions left. With the config's ``keep_plan`` a replan
+    longer than the rest of the plan just acted on gives way to that rest (kept_plan). The IIM retries a fold that did not
     reach its node, and replans one that went elsewhere; the budget ends an episode whose replans keep
     the towel on one node (corrections of 10-20 px the roadmap does not resolve) or lead back through
     earlier states, and it does not start a path it cannot finish: after the planned folds a replan of
@@ -485,29 +518,33 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     closed-loop runs on the validation goals (config/validation_goals.yaml, BENCHMARKS.md), against no
     budget, a budget on the action count alone and stopping at the first replan longer than the first plan.
 
-    ``propose(observation, plan)`` chooses the action (default: the FAM towards the plan's first
-    sub-goal not yet reached, DeFNetPolicy.act_on_plan; the LSR-V2 baseline passes the APM). The
+    ``propose(observation, plan) -> (sub-goal index, action)`` chooses the action (default: the FAM
+    towards the plan's first sub-goal not yet reached, DeFNetPolicy.act_on_plan; the LSR-V2 baseline
+    passes the APM's towards the first). The
     path draw restarts from ``seed`` (else the config's), so an episode is reproducible.
     """
     max_steps = policy.config.max_steps if max_steps is None else max_steps
     require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be an int >= 1, got {max_steps!r}")
-    propose = propose or (lambda observation, plan: policy.act_on_plan(observation, plan)[1])
+    propose = propose or policy.act_on_plan
     policy.check_goal(goal)  # a bad goal is an error before anything moves
     policy.reset(seed)
     episode = Episode(observations=[env.observe()])
+    acted_on = None  # the sub-goal of the last plan the last action went towards
     for _ in range(max_steps):
         observation = episode.observations[-1]
         try:
             plan = policy.plan(observation, goal)
         except NoPathError as exc:
             return episode.stop("no_path", str(exc))
+        if policy.config.keep_plan and acted_on is not None:
+            plan = kept_plan(episode.plans[-1], acted_on, plan)
         episode.plans.append(plan)
         if plan.is_empty:
             return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
         spent = over_budget(len(episode.plans[0]), len(episode.actions), policy.config.extra_actions, len(plan))
         if spent:
             return episode.stop("action_budget", spent)
-        action = propose(observation, plan)
+        acted_on, action = propose(observation, plan)
         if action.too_short:
             return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")
         if not episode.execute(env, action):

@@ -60,6 +60,7 @@ class EvalConfig:
     flip_average: bool = PolicyConfig.flip_average  # the FAM's flow averaged over the image's mirror flips
     skip_reached_subgoals: bool = PolicyConfig.skip_reached_subgoals  # the IIM's action: first sub-goal not reached
     sharpen_subgoals_m: float = PolicyConfig.sharpen_subgoals_m  # the FPM's sub-goals: observed heights within this
+    keep_plan: bool = PolicyConfig.keep_plan  # the IIM: a replan longer than the rest of the last plan gives way to it
     figures: bool = True
 
     def __post_init__(self):
@@ -79,7 +80,7 @@ class EvalConfig:
         return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions,
                             place_radius_px=self.place_radius_px, place_gain=self.place_gain,
                             flip_average=self.flip_average, skip_reached_subgoals=self.skip_reached_subgoals,
-                            sharpen_subgoals_m=self.sharpen_subgoals_m)
+                            sharpen_subgoals_m=self.sharpen_subgoals_m, keep_plan=self.keep_plan)
 
     def steps_for(self, tier: int) -> int:
         return 2 * tier if self.max_steps is None else self.max_steps
@@ -214,7 +215,8 @@ def run_episode(job: tuple[str, str, int, str | None]) -> dict:
     record = {"method": method, "goal": goal_name, "tier": goal.tier, "trial": trial, "seed": seed,
               "status": "failed", "failure": goal_failure, "stop_reason": None, "stop_detail": None,
               "n_actions": None, "error_mm": None, "iou": None, "wall_s": None, "actions": [],
-              "n_shortest_paths": [], "plan_steps": [], "start_nodes": [], "goal_node_distance": None}
+              "n_shortest_paths": [], "plan_steps": [], "plans_kept": [], "start_nodes": [],
+              "goal_node_distance": None}
     images = {}
     if goal_failure is None:
         start = time.perf_counter()
@@ -233,7 +235,8 @@ def run_episode(job: tuple[str, str, int, str | None]) -> dict:
                           iou=mask_iou(final.mask, goal_observation.mask),
                           actions=[_action_record(a) for a in episode.actions],
                           n_shortest_paths=[p.n_shortest_paths for p in episode.plans],
-                          plan_steps=[len(p) for p in episode.plans], start_nodes=[p.start_node for p in episode.plans],
+                          plan_steps=[len(p) for p in episode.plans], plans_kept=[p.kept for p in episode.plans],
+                          start_nodes=[p.start_node for p in episode.plans],
                           goal_node_distance=episode.plans[0].goal_distance if episode.plans else None)
             first_plan = episode.plans[0].subgoals if episode.plans else np.zeros((0, *final.height.shape))
             images = {"start": episode.observations[0].height, "final": final.height, "subgoals": first_plan}
@@ -289,7 +292,7 @@ def _check_run_settings(config: EvalConfig) -> None:
                 "place_radius_px": config.place_radius_px,
                 "place_gain": config.place_gain, "flip_average": config.flip_average,
                 "skip_reached_subgoals": config.skip_reached_subgoals,
-                "sharpen_subgoals_m": config.sharpen_subgoals_m,
+                "sharpen_subgoals_m": config.sharpen_subgoals_m, "keep_plan": config.keep_plan,
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"

@@ -18,7 +18,7 @@ from defnet_core.models.flownet import flip_averaged_flow
 from defnet_core.models.picknet import flow_at_pick
 from defnet_core.perception import HeightMapObservation
 from defnet_core.policy import (STOP_REASONS, Action, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
-                                PolicyModelError, over_budget, run_iim, sharpen_subgoal)
+                                PolicyModelError, kept_plan, over_budget, run_iim, sharpen_subgoal)
 from defnet_core.workspace import WorkspaceConfig
 from sim_bridge.cell import SimCell
 from sim_bridge.goals import GoalLibrary
@@ -324,6 +324,35 @@ def test_stop_action_budget_when_the_replan_does_not_fit_in_the_extra_actions(mo
     assert episode.stop_reason == "action_budget" and len(env.executed) == 2
 
 
+def test_kept_plan_is_the_rest_of_the_last_plan_when_the_replan_is_longer(models, chain, states):
+    policy = make_policy(models, chain, sharpen_subgoals_m=0.0)
+    previous = policy.plan(states[0], states[2])  # flat -> one corner -> two corners: 2 steps
+    longer = policy.plan(states[0], states[2])  # the towel still flat after the action: 2 steps again
+    rest = kept_plan(previous, 0, longer)  # 1 step left after sub-goal 0: the rest, the goal image
+    assert rest.kept and len(rest) == 1 and rest.path == [longer.start_node, previous.path[-1]]
+    assert np.array_equal(rest.subgoals[0], states[2].height) and rest.start_node == longer.start_node
+    shorter = policy.plan(states[1], states[2])  # the fold landed: 1 step, no longer than the rest
+    assert kept_plan(previous, 0, shorter) is shorter
+    assert kept_plan(previous, 1, longer) is longer  # the goal was acted on: nothing of the plan is left
+    empty = policy.plan(states[2], states[2])
+    assert kept_plan(previous, 0, empty) is empty  # the goal's node reached: the IIM stops
+
+
+def test_iim_keeps_the_rest_of_its_plan_over_a_longer_replan(models, chain, states):
+    # flat -> (action) -> flat: the replan has 2 steps, the first plan 1 left, so the next action goes
+    # towards the goal image; after it nothing is left and the 2-step replan does not fit the budget
+    env = ScriptedEnv([states[0]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0, keep_plan=True), env, states[2], max_steps=5)
+    assert [len(plan) for plan in episode.plans] == [2, 1, 2]
+    assert [plan.kept for plan in episode.plans] == [False, True, False]
+    assert episode.stop_reason == "action_budget" and len(env.executed) == 2
+    # without it every replan is followed: 2, 2, then the budget
+    env = ScriptedEnv([states[0]])
+    episode = run_iim(make_policy(models, chain, min_action_px=0.0, keep_plan=False), env, states[2], max_steps=5)
+    assert [len(plan) for plan in episode.plans] == [2, 2, 2] and len(env.executed) == 2
+    assert not any(plan.kept for plan in episode.plans)
+
+
 def test_stop_no_path_between_roadmap_components(models, states, latents):
     split = Roadmap(np.stack([latents[0], latents[0] + 9, latents[2], latents[2] + 9]), np.ones(4),
                     np.array([[0, 1], [2, 3]]), np.ones(2), {}, 0.0, LSRConfig())
@@ -411,6 +440,8 @@ def test_policy_config_is_validated():
         PolicyConfig(skip_reached_subgoals="yes")
     with pytest.raises(ConfigError, match=r"sharpen_subgoals_m must be a number in \[0, 0.05\) m, got -0.001"):
         PolicyConfig(sharpen_subgoals_m=-0.001)
+    with pytest.raises(ConfigError, match="keep_plan must be a bool, got 1"):
+        PolicyConfig(keep_plan=1)
 
 
 def test_save_and_load_give_the_same_policy(models, chain, states, tmp_path):
