@@ -48,6 +48,8 @@ fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal 
     torch_threads: 1            # CPU threads for inference (the graph's six processes share the cores)
     seed: 0                     # draw among the shortest paths
     sharpen_subgoals_m: 0.003   # FPM: a decoded sub-goal takes the observation's, else the goal's, height within this (0: as decoded)
+    keep_plan: true             # IIM: after an action, a replan longer than the rest of its plan gives way to the rest (false: every replan)
+    buffer_size: 10             # plans and action infos kept by stamp, for the coordinator's /defnet/fold_step
     workspace_file: workspace.yaml
     camera_file: camera.yaml    # Kinect depth goals are made into height maps with its intrinsics and mount
     publish_plan_image: true    # /defnet/plan_image: current | sub-goal | goal

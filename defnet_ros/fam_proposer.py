@@ -19,6 +19,9 @@ then stops on. Interfaces (QoS in brackets):
   Orientations are identity: the driver chooses the top-down grasp. An empty PoseArray of that
   stamp means no action could be proposed (the log says why), so the coordinator stops at once
   rather than waiting for its timeout.
+- ``/defnet/action_info`` diagnostic_msgs/DiagnosticArray, out [reliable, 10]: which of the stacked
+  sub-goals each action went towards (graph_messages.action_info_msg), published just before the
+  action, same stamp: the planner keeps the rest of the plan after it (``keep_plan``).
 
 Parameters: see config/nodes.yaml, section ``fam_proposer``.
 """
@@ -29,6 +32,7 @@ from collections import OrderedDict
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -39,8 +43,9 @@ from std_msgs.msg import Header
 from defnet_core.policy import Action, PolicyConfig, PolicyInputError
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, points_to_pose_array
-from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, OBSERVATION_TOPIC, RELIABLE,
-                                       SUBGOAL_TOPIC, bounded_put, declare_policy, split_subgoals, stamp_ns)
+from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, ACTION_TOPIC, BASE_FRAME, OBSERVATION_TOPIC, RELIABLE,
+                                       SUBGOAL_TOPIC, action_info_msg, bounded_put, declare_policy, split_subgoals,
+                                       stamp_ns)
 from defnet_ros.params import declare
 
 
@@ -81,6 +86,7 @@ class FamProposer(Node):
         self.subgoals: OrderedDict[int, Image] = OrderedDict()
         self.actions_published = 0
         self.action_pub = self.create_publisher(PoseArray, ACTION_TOPIC, RELIABLE)
+        self.action_info_pub = self.create_publisher(DiagnosticArray, ACTION_INFO_TOPIC, RELIABLE)
         self.create_subscription(Image, OBSERVATION_TOPIC, self.on_observation, qos_profile_sensor_data)
         self.create_subscription(Image, SUBGOAL_TOPIC, self.on_subgoal, RELIABLE)
         self.get_logger().info(f"ready: actions on {ACTION_TOPIC} in {BASE_FRAME}")
@@ -110,6 +116,7 @@ class FamProposer(Node):
             self.get_logger().warning(f"no action for stamp {stamp_ns(subgoal.header.stamp)}: {exc}")
             self.action_pub.publish(PoseArray(header=Header(stamp=subgoal.header.stamp, frame_id=BASE_FRAME)))
             return
+        self.action_info_pub.publish(action_info_msg(subgoal.header, index, len(subgoals)))
         self.action_pub.publish(action_to_pose_array(action, height, self.layer_thickness_m, self.workspace,
                                                      subgoal.header))
         self.actions_published += 1

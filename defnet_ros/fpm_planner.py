@@ -15,11 +15,18 @@ Sec. "Foldable planning module"). Interfaces (QoS in brackets):
 - ``/defnet/plan_info`` diagnostic_msgs/DiagnosticArray, out [reliable, 10]: one per observation,
   ``header.stamp`` = the observation's (format in :mod:`defnet_ros.graph_messages`).
 - ``/defnet/plan_image`` sensor_msgs/Image bgr8, out [sensor data]: current | sub-goal | goal.
+- ``/defnet/fold_step`` std_msgs/Header, in [reliable, transient local, 1] (iim_coordinator) and
+  ``/defnet/action_info`` (fam_proposer), in [reliable, 10]: the step of the fold the coordinator is
+  at and which sub-goal each action went towards. Every plan info names the latest fold step; after
+  an action (a non-zero fold step) a replan longer than the rest of that action's plan gives way to
+  the rest (``keep_plan``, defnet_core.policy.kept_plan), as in run_iim.
 
 Parameters: see config/nodes.yaml, section ``fpm_planner``.
 """
 
 from __future__ import annotations
+
+from collections import OrderedDict
 
 import numpy as np
 import rclpy
@@ -28,13 +35,15 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from defnet_core.lsr import NoPathError
-from defnet_core.policy import PolicyConfig, PolicyInputError
+from defnet_core.policy import PolicyConfig, PolicyInputError, PlanResult, kept_plan
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, numpy_to_image
-from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, LATEST_SENSOR, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC,
-                                       PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC, GoalDecoder, GoalImageError,
-                                       PlanInfo, declare_policy, panels_image, stamp_ns)
+from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, LATEST_SENSOR,
+                                       OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC,
+                                       GoalDecoder, GoalImageError, PlanInfo, action_info_index, bounded_put,
+                                       declare_policy, panels_image, stamp_ns)
 from defnet_ros.params import declare
 
 
@@ -46,17 +55,27 @@ class FpmPlanner(Node):
                             "FPM: a decoded sub-goal takes the observation's, else the goal's, height wherever it "
                             "lies within this of it (m; 0: as decoded)", 0.0, 0.049)
         self.policy, workspace, kinect = declare_policy(self, seed, sharpen_subgoals_m=sharpen_m)
+        self.keep_plan = declare(self, "keep_plan", PolicyConfig.keep_plan,
+                                 "IIM: after an action, a replan longer than the rest of its plan gives way to the rest")
+        self.buffer_size = declare(self, "buffer_size", 10, "plans and action infos kept by stamp for the fold step",
+                                   1, 1000)
         self.publish_plan_image = declare(self, "publish_plan_image", True, "publish /defnet/plan_image")
         self.goal_decoder = GoalDecoder(workspace, kinect)
         self.goal = None              # (S, S) height map of the latest good goal
         self.goal_error = "no goal received on " + GOAL_TOPIC
         self.goal_stamp_ns = 0
         self.goal_received = False
+        self.plans: OrderedDict[int, PlanResult] = OrderedDict()  # the non-empty plans published, by stamp
+        self.acted_on: OrderedDict[int, int] = OrderedDict()  # the sub-goal each action went towards, by stamp
+        self.fold_step_ns = 0  # the coordinator's latest fold step: 0 at a fold's start, else the executed stamp
+        self.last_step: tuple[PlanResult, int] | None = None  # that step's plan and the sub-goal acted on
         self.subgoal_pub = self.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
         self.plan_info_pub = self.create_publisher(DiagnosticArray, PLAN_INFO_TOPIC, RELIABLE)
         self.plan_image_pub = self.create_publisher(Image, PLAN_IMAGE_TOPIC, qos_profile_sensor_data)
         self.create_subscription(Image, GOAL_TOPIC, self.on_goal, GOAL_QOS)
         self.create_subscription(Image, OBSERVATION_TOPIC, self.on_observation, LATEST_SENSOR)
+        self.create_subscription(Header, FOLD_STEP_TOPIC, self.on_fold_step, GOAL_QOS)
+        self.create_subscription(DiagnosticArray, ACTION_INFO_TOPIC, self.on_action_info, RELIABLE)
         self.get_logger().info(f"ready: roadmap of {len(self.policy.roadmap.node_latents)} nodes")
 
     def on_goal(self, msg: Image) -> None:
@@ -67,6 +86,23 @@ class FpmPlanner(Node):
         except GoalImageError as exc:
             self.goal, self.goal_error = None, str(exc)
             self.get_logger().warning(self.goal_error)
+
+    def on_action_info(self, msg: DiagnosticArray) -> None:
+        try:
+            bounded_put(self.acted_on, stamp_ns(msg.header.stamp), action_info_index(msg), self.buffer_size)
+        except ValueError as exc:
+            self.get_logger().warning(str(exc))
+
+    def on_fold_step(self, msg: Header) -> None:
+        self.fold_step_ns = stamp_ns(msg.stamp)
+        self.last_step = None
+        if self.fold_step_ns:
+            plan, index = self.plans.get(self.fold_step_ns), self.acted_on.get(self.fold_step_ns)
+            if plan is None or index is None:
+                self.get_logger().warning(f"fold step {self.fold_step_ns}: no {'plan' if plan is None else 'action info'} "
+                                          "of that stamp kept; the next plans follow the replan")
+            else:
+                self.last_step = (plan, index)
 
     def on_observation(self, msg: Image) -> None:
         info, subgoals, current = self.plan(msg)
@@ -80,23 +116,27 @@ class FpmPlanner(Node):
 
     def plan(self, msg: Image):
         """(PlanInfo, the plan's (n, S, S) sub-goals or None, the observation's height map or None)."""
-        goal_stamp_ns = self.goal_stamp_ns
+        stamps = dict(goal_stamp_ns=self.goal_stamp_ns, fold_step_stamp_ns=self.fold_step_ns)
         if self.goal is None:
             outcome = "bad_goal" if self.goal_received else "no_goal"
-            return PlanInfo(outcome, self.goal_error, goal_stamp_ns=goal_stamp_ns), None, None
+            return PlanInfo(outcome, self.goal_error, **stamps), None, None
         try:
             current = image_to_numpy(msg, expected_encodings=("32FC1",))
             plan = self.policy.plan(current, self.goal)
         except (ImageFormatError, PolicyInputError) as exc:
-            return PlanInfo("bad_observation", f"observation refused: {exc}", goal_stamp_ns=goal_stamp_ns), None, None
+            return PlanInfo("bad_observation", f"observation refused: {exc}", **stamps), None, None
         except NoPathError as exc:
-            return PlanInfo("no_path", str(exc), goal_stamp_ns=goal_stamp_ns), None, current
+            return PlanInfo("no_path", str(exc), **stamps), None, current
+        if self.keep_plan and self.last_step is not None:
+            plan = kept_plan(*self.last_step, plan)
         meta = dict(steps_remaining=len(plan), n_shortest_paths=plan.n_shortest_paths, start_node=plan.start_node,
-                    goal_node=plan.goal_node, goal_distance=plan.goal_distance, goal_stamp_ns=goal_stamp_ns)
+                    goal_node=plan.goal_node, goal_distance=plan.goal_distance, kept=plan.kept, **stamps)
         if plan.is_empty:
             return PlanInfo("plan_empty", f"start node {plan.start_node} is the goal node", **meta), None, current
-        return (PlanInfo("planned", f"path {plan.path}, one of {plan.n_shortest_paths} shortest", **meta),
-                plan.subgoals, current)
+        bounded_put(self.plans, stamp_ns(msg.header.stamp), plan, self.buffer_size)
+        what = (f"the rest {plan.path} of fold step {self.fold_step_ns}'s plan, kept over a longer replan" if plan.kept
+                else f"path {plan.path}, one of {plan.n_shortest_paths} shortest")
+        return PlanInfo("planned", what, **meta), plan.subgoals, current
 
 
 def main(args=None):

@@ -9,8 +9,18 @@ driver's results are matched with their requests. It holds one DiagnosticStatus 
 ERROR otherwise (``no_goal``, ``bad_goal``, ``bad_observation``, ``no_path``), ``message`` says
 why, and values ``outcome``, ``steps_remaining`` (sub-goals left, 0 for the empty plan),
 ``n_shortest_paths``, ``start_node``, ``goal_node``, ``goal_distance`` (L1 latent distance of the
-goal to its node) and ``goal_stamp`` (the goal image's stamp). A ``planned`` answer comes with a
+goal to its node), ``goal_stamp`` (the goal image's stamp), ``fold_step_stamp`` (the latest fold
+step the planner had, below) and ``kept`` (``true`` when the plan is the rest of the last step's
+plan, kept over a longer replan: defnet_core.policy.kept_plan). A ``planned`` answer comes with a
 sub-goals (stacked) on ``/defnet/subgoal`` of the same stamp, published before the plan info.
+
+Fold steps: the coordinator publishes a std_msgs/Header on ``/defnet/fold_step`` (reliable, transient
+local, depth 1) when a fold begins (stamp zero) and after each executed action (the stamp of the
+observation that action was planned from), and acts only on plan info naming the latest one: the
+planner's plan after an action is the IIM's replan of that step, which may keep the rest of the
+plan the action came from (``keep_plan``). The proposer says which sub-goal each action went towards
+on ``/defnet/action_info`` (DiagnosticArray, one status named ``fam_proposer/action``, values
+``subgoal_index`` and ``subgoals``, the observation's stamp).
 """
 
 from __future__ import annotations
@@ -42,12 +52,16 @@ ACTION_TOPIC = "/defnet/action"
 STATUS_TOPIC = "/defnet/status"
 DEBUG_IMAGE_TOPIC = "/defnet/debug_image"
 STEP_TIMING_TOPIC = "/defnet/step_timing"
+FOLD_STEP_TOPIC = "/defnet/fold_step"
+ACTION_INFO_TOPIC = "/defnet/action_info"
 FOLD_SERVICE = "/fold"
 FOLD_CANCEL_SERVICE = "/fold_cancel"
 BASE_FRAME = "base_link"
 PLAN_STATUS_NAME = "fpm_planner/plan"
+ACTION_STATUS_NAME = "fam_proposer/action"
 
-# DESIGN.md: the goal is reliable + transient local, depth 1 (a late subscriber still gets it).
+# DESIGN.md: the goal is reliable + transient local, depth 1 (a late subscriber still gets it); so is
+# the fold step.
 GOAL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 RELIABLE = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # Sensor data (best effort, volatile: compatible with qos_profile_sensor_data publishers) keeping only
@@ -85,6 +99,8 @@ class PlanInfo:
     goal_node: int = -1
     goal_distance: float = float("nan")
     goal_stamp_ns: int = 0
+    fold_step_stamp_ns: int = 0
+    kept: bool = False
 
     def __post_init__(self):
         if self.outcome not in PLAN_OUTCOMES:
@@ -98,7 +114,8 @@ class PlanInfo:
         values = {"outcome": self.outcome, "steps_remaining": str(self.steps_remaining),
                   "n_shortest_paths": str(self.n_shortest_paths), "start_node": str(self.start_node),
                   "goal_node": str(self.goal_node), "goal_distance": repr(self.goal_distance),
-                  "goal_stamp": str(self.goal_stamp_ns)}
+                  "goal_stamp": str(self.goal_stamp_ns), "fold_step_stamp": str(self.fold_step_stamp_ns),
+                  "kept": str(self.kept).lower()}
         status = DiagnosticStatus(level=DiagnosticStatus.OK if self.ok else DiagnosticStatus.ERROR,
                                   name=PLAN_STATUS_NAME, message=self.message, hardware_id="defnet",
                                   values=[KeyValue(key=k, value=v) for k, v in values.items()])
@@ -115,9 +132,36 @@ class PlanInfo:
             return cls(outcome=values["outcome"], message=statuses[0].message,
                        steps_remaining=int(values["steps_remaining"]), n_shortest_paths=int(values["n_shortest_paths"]),
                        start_node=int(values["start_node"]), goal_node=int(values["goal_node"]),
-                       goal_distance=float(values["goal_distance"]), goal_stamp_ns=int(values["goal_stamp"]))
+                       goal_distance=float(values["goal_distance"]), goal_stamp_ns=int(values["goal_stamp"]),
+                       fold_step_stamp_ns=int(values["fold_step_stamp"]), kept=_flag(values["kept"]))
         except (KeyError, ValueError) as exc:
             raise ValueError(f"malformed plan info values {values}: {exc}") from exc
+
+
+def _flag(text: str) -> bool:
+    if text not in ("true", "false"):
+        raise ValueError(f"a flag is 'true' or 'false', got {text!r}")
+    return text == "true"
+
+
+def action_info_msg(header: Header, subgoal_index: int, subgoals: int) -> DiagnosticArray:
+    """The proposer's /defnet/action_info: the action of ``header.stamp`` went towards sub-goal
+    ``subgoal_index`` (0-based) of ``subgoals``."""
+    status = DiagnosticStatus(level=DiagnosticStatus.OK, name=ACTION_STATUS_NAME, hardware_id="defnet",
+                              message=f"towards sub-goal {subgoal_index + 1} of {subgoals}",
+                              values=[KeyValue(key="subgoal_index", value=str(subgoal_index)),
+                                      KeyValue(key="subgoals", value=str(subgoals))])
+    return DiagnosticArray(header=header, status=[status])
+
+
+def action_info_index(msg: DiagnosticArray) -> int:
+    """The sub-goal index of an /defnet/action_info message (ValueError naming what is wrong)."""
+    statuses = [s for s in msg.status if s.name == ACTION_STATUS_NAME]
+    values = {kv.key: kv.value for kv in statuses[0].values} if len(statuses) == 1 else {}
+    try:
+        return int(values["subgoal_index"])
+    except (KeyError, ValueError) as exc:
+        raise ValueError(f"malformed action info {[s.name for s in msg.status]} {values}: {exc}") from exc
 
 
 class GoalDecoder:

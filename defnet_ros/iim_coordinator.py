@@ -19,7 +19,11 @@ Interfaces (QoS in brackets):
 - in: ``/defnet/goal_image`` [reliable, transient local, 1] (see GoalDecoder), ``/defnet/observation``
   [sensor data], ``/defnet/plan_info`` and ``/defnet/subgoal`` (fpm_planner), ``/defnet/action``
   (fam_proposer), ``/ur5_driver/result`` [reliable, 10].
-- out: ``/ur5_driver/pick_place`` geometry_msgs/PoseArray [reliable, 10] (stamp = the observation's),
+- out: ``/defnet/fold_step`` std_msgs/Header [reliable, transient local, 1]: stamp zero when a fold
+  begins, then before each action the stamp of the observation it was planned from; only plan info
+  naming the latest is acted on, so every step's plan is the planner's replan after the last action
+  (graph_messages, "Fold steps"). ``/ur5_driver/pick_place`` geometry_msgs/PoseArray [reliable, 10]
+  (stamp = the observation's),
   ``/defnet/status`` std_msgs/String [reliable, transient local, 1]: one human-readable line on every
   change and every ``status_period_s`` of wall time; ``/defnet/debug_image`` bgr8 [sensor data]:
   current (with the action's arrow) | sub-goal | goal, at every step and at the end;
@@ -64,7 +68,7 @@ from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
                                     pose_array_to_points)
 from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE,
-                                       GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
+                                       FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
                                        STEP_TIMING_TOPIC, SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
                                        split_subgoals, stamp_ns)
 from defnet_ros.params import declare
@@ -187,6 +191,7 @@ class IimCoordinator(Node):
         self.create_subscription(PoseArray, ACTION_TOPIC, self.on_action, RELIABLE, callback_group=inputs)
         self.create_subscription(DiagnosticArray, RESULT_TOPIC, self.on_result, RELIABLE, callback_group=inputs)
         self.request_pub = self.create_publisher(PoseArray, REQUEST_TOPIC, RELIABLE)
+        self.fold_step_pub = self.create_publisher(Header, FOLD_STEP_TOPIC, GOAL_QOS)
         self.status_pub = self.create_publisher(String, STATUS_TOPIC, GOAL_QOS)
         self.debug_pub = self.create_publisher(Image, DEBUG_IMAGE_TOPIC, qos_profile_sensor_data)
         self.timing_pub = self.create_publisher(DiagnosticArray, STEP_TIMING_TOPIC, RELIABLE)
@@ -303,10 +308,12 @@ class IimCoordinator(Node):
     def fold(self, goal: Goal) -> FoldReport:
         steps, current, first_plan = 0, None, None
         ready_ns, ready_wall = self.now_ns(), time.monotonic()
+        fold_step = 0  # the stamp of the observation the last action was planned from; 0: none yet
+        self.fold_step_pub.publish(Header(stamp=Time(nanoseconds=fold_step).to_msg()))
         try:
             while True:
                 self.set_status(f"folding: step {steps + 1}/{self.max_steps}: waiting for a plan")
-                stamp, info, points = self.next_step(ready_ns, goal)
+                stamp, info, points = self.next_step(ready_ns, goal, fold_step)
                 with self._inputs:
                     current = self.observations[stamp]
                 if info.outcome == "plan_empty":
@@ -329,6 +336,8 @@ class IimCoordinator(Node):
                 if self._cancel.is_set():
                     raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} before action {steps + 1}")
                 motion_start = time.monotonic()
+                fold_step = stamp
+                self.fold_step_pub.publish(Header(stamp=Time(nanoseconds=fold_step).to_msg()))
                 self.execute(stamp, points, steps)
                 steps += 1
                 ready_ns, now = self.now_ns(), time.monotonic()
@@ -346,17 +355,20 @@ class IimCoordinator(Node):
         self.publish_debug(current, None, goal, None)
         return FoldReport(steps, reason, detail, iou)
 
-    def next_step(self, ready_ns: int, goal: Goal) -> tuple[int, PlanInfo, np.ndarray | None]:
+    def next_step(self, ready_ns: int, goal: Goal, fold_step: int) -> tuple[int, PlanInfo, np.ndarray | None]:
         """(stamp, plan info, action points or None) of the first observation stamped ``settle_s``
-        after ``ready_ns`` that the planner answered for this goal and, when it planned a step, the
-        proposer too. Any such frame will do: the planner skips frames while busy, and a best-effort
-        frame may reach one node and not the other."""
+        after ``ready_ns`` that the planner answered for this goal after the fold step ``fold_step``
+        and, when it planned a step, the proposer too. Any such frame will do: the planner skips
+        frames while busy, and a best-effort frame may reach one node and not the other."""
         fresh_ns = ready_ns + int(self.settle_s * 1e9)
+
+        def for_this_step(info: PlanInfo) -> bool:
+            return (info.outcome != "no_goal" and info.goal_stamp_ns == goal.stamp_ns
+                    and info.fold_step_stamp_ns == fold_step)
 
         def answered():
             for stamp, info in self.plan_infos.items():
-                if (stamp <= fresh_ns or stamp not in self.observations or info.outcome == "no_goal"
-                        or info.goal_stamp_ns != goal.stamp_ns):
+                if stamp <= fresh_ns or stamp not in self.observations or not for_this_step(info):
                     continue
                 if info.outcome != "planned":
                     return stamp, info, None
@@ -371,10 +383,13 @@ class IimCoordinator(Node):
                 raise
             with self._inputs:
                 fresh = [s for s in self.observations if s > fresh_ns]
-                planned = [s for s in fresh if s in self.plan_infos and self.plan_infos[s].outcome == "planned"]
-            why = ("plans but no action arrived: is fam_proposer running?" if planned else
-                   "fresh observations but no plan info for this goal arrived: is fpm_planner running?" if fresh else
-                   f"no fresh observation on {OBSERVATION_TOPIC}: camera or kinect_ingest down?")
+                infos = [self.plan_infos[s] for s in fresh if s in self.plan_infos]
+            ours = [i for i in infos if for_this_step(i)]
+            why = ("plans but no action arrived: is fam_proposer running?" if any(i.outcome == "planned" for i in ours)
+                   else f"plan info for another fold step than this fold's ({fold_step} ns) only: does fpm_planner "
+                        f"receive {FOLD_STEP_TOPIC}?" if any(i.goal_stamp_ns == goal.stamp_ns for i in infos)
+                   else "fresh observations but no plan info for this goal arrived: is fpm_planner running?" if fresh
+                   else f"no fresh observation on {OBSERVATION_TOPIC}: camera or kinect_ingest down?")
             raise FoldAborted("timeout", f"{exc.detail}; {why}") from None
 
     def fresh_observation(self, ready_ns: int) -> np.ndarray:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseArray
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
@@ -18,7 +19,8 @@ from sensor_msgs.msg import Image
 from defnet_core.policy import DeFNetPolicy, PolicyConfig
 from defnet_ros.conversions import ImageFormatError, numpy_to_image, pose_array_to_points
 from defnet_ros.fam_proposer import FamProposer
-from defnet_ros.graph_messages import ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC, split_subgoals
+from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, ACTION_TOPIC, OBSERVATION_TOPIC, RELIABLE, SUBGOAL_TOPIC,
+                                       action_info_index, split_subgoals)
 from defnet_ros.testing import Peer, header
 
 BUFFER = 3
@@ -32,6 +34,7 @@ def proposer_graph(model_dir, **parameters) -> Peer:
     graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
     graph.subgoals = graph.peer.create_publisher(Image, SUBGOAL_TOPIC, RELIABLE)
     graph.actions = graph.listen(ACTION_TOPIC, PoseArray, RELIABLE)
+    graph.action_infos = graph.listen(ACTION_INFO_TOPIC, DiagnosticArray, RELIABLE)
     graph.spin_until(lambda: graph.observations.get_subscription_count() and graph.subgoals.get_subscription_count(),
                      what="the proposer's subscriptions")
     return graph
@@ -137,6 +140,11 @@ def test_the_action_is_towards_the_first_sub_goal_not_reached(model_dir, towels,
         expected, other = policy.act(flat, subgoals[towards]), policy.act(flat, subgoals[1 - towards])
         assert expected.place_xy.tolist() != other.place_xy.tolist()
         np.testing.assert_allclose(place[:2], [expected.place_xy[0] + 0.45, expected.place_xy[1]], atol=1e-6)
+        # which sub-goal it went towards, for the planner's keep_plan, with the same stamp
+        graph.spin_until(lambda: graph.action_infos, what="the action info")
+        info = graph.action_infos[0]
+        assert info.header.stamp.sec == 4 and action_info_index(info) == towards
+        assert info.status[0].message == f"towards sub-goal {towards + 1} of 2"
     finally:
         graph.close()
 

@@ -17,13 +17,15 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.parameter import Parameter
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
+from std_msgs.msg import Header
 
 from defnet_core.perception import HeightMapper, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import image_to_numpy, numpy_to_image
 from defnet_ros.fpm_planner import FpmPlanner
-from defnet_ros.graph_messages import (GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC,
-                                       RELIABLE, SUBGOAL_TOPIC, PlanInfo)
+from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC,
+                                       PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC, PlanInfo,
+                                       action_info_msg)
 from defnet_ros.testing import Peer, build_tiny_model, header
 
 
@@ -183,3 +185,45 @@ def test_a_two_step_plan_stacks_the_decoded_node_over_the_goal(tmp_path, towels)
         np.testing.assert_array_equal(stack[200:], folded)
     finally:
         graph.close()
+
+
+def fold_step(graph, sec: int, acted_on: int | None = None) -> None:
+    """The proposer's action info for ``sec`` (when ``acted_on`` is given), then the coordinator's fold
+    step ``sec`` (0: a fold's start), once the planner has it."""
+    if acted_on is not None:
+        graph.action_infos.publish(action_info_msg(header(sec), acted_on, 2))
+        graph.spin_until(lambda: sec * 10**9 in graph.node.acted_on, what=f"the action info of {sec}")
+    graph.fold_steps.publish(header(sec))
+    graph.spin_until(lambda: graph.node.fold_step_ns == sec * 10**9, what=f"fold step {sec}")
+
+
+@pytest.mark.parametrize("keep", [True, False])
+def test_after_an_action_a_longer_replan_gives_way_to_the_rest_of_its_plan(tmp_path, towels, keep):
+    flat, folded = towels
+    half = np.where(folded > 0, np.maximum(flat, folded) * 0.75, 0).astype(np.float32)
+    graph = planner_graph(build_tiny_model(tmp_path / "model", [flat, half, folded]), keep_plan=keep)
+    graph.fold_steps = graph.peer.create_publisher(Header, FOLD_STEP_TOPIC, GOAL_QOS)
+    graph.action_infos = graph.peer.create_publisher(DiagnosticArray, ACTION_INFO_TOPIC, RELIABLE)
+    try:
+        set_goal(graph, numpy_to_image(folded, "32FC1", header(20)))
+        first = ask(graph, flat, sec=21)
+        assert (first.steps_remaining, first.kept, first.fold_step_stamp_ns) == (2, False, 0)
+        fold_step(graph, 21, acted_on=0)  # the action towards the half-folded node; the towel stays flat
+        after = ask(graph, flat, sec=22)  # the replan: 2 steps again, where the plan had 1 left
+        assert after.fold_step_stamp_ns == 21 * 10**9
+        if keep:
+            assert (after.outcome, after.steps_remaining, after.kept, after.start_node) == ("planned", 1, True, 0)
+            assert "the rest [0, 2] of fold step 21000000000's plan" in after.message
+            graph.spin_until(lambda: [m for m in graph.subgoals if m.header.stamp.sec == 22], what="sub-goals 22")
+            stack = image_to_numpy([m for m in graph.subgoals if m.header.stamp.sec == 22][0])
+            np.testing.assert_array_equal(stack, folded)  # the rest: the goal image alone
+        else:
+            assert (after.steps_remaining, after.kept) == (2, False)
+        fold_step(graph, 0)  # a new fold: no plan to keep
+        again = ask(graph, flat, sec=23)
+        assert (again.steps_remaining, again.kept, again.fold_step_stamp_ns) == (2, False, 0)
+        fold_step(graph, 99)  # a step whose plan the planner never made: the replan, with a warning
+        assert graph.node.last_step is None and ask(graph, flat, sec=24).steps_remaining == 2
+    finally:
+        graph.close()
+

@@ -30,7 +30,8 @@ from defnet_core.perception import KinectConfig
 from defnet_core.robot.pick_place import ExecutionResult, Outcome
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import numpy_to_image, points_to_pose_array
-from defnet_ros.graph_messages import (ACTION_TOPIC, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE, GOAL_QOS,
+from defnet_ros.graph_messages import (ACTION_TOPIC, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE,
+                                       FOLD_STEP_TOPIC, GOAL_QOS,
                                        GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
                                        STEP_TIMING_TOPIC, SUBGOAL_TOPIC, PlanInfo, stamp_ns)
 from defnet_ros.iim_coordinator import IimCoordinator, StepTiming, shutdown_executor
@@ -47,7 +48,7 @@ class ScriptedCell:
     ``outcomes[i]``: the plan outcome while i actions have been executed (the last one repeats);
     ``action_m``: the action's length; ``driver``: "done", "refuse" or "hang" (no result until
     /ur5_driver/stop, then "stopped"); ``camera_up`` / ``planner_up`` / ``proposer_up`` False: that
-    one is silent."""
+    one is silent; ``planner_hears_fold_steps`` False: the planner's plan info names no fold step."""
 
     def __init__(self, node):
         self.node = node
@@ -60,6 +61,8 @@ class ScriptedCell:
         self.planner_up = True
         self.proposer_up = True
         self.proposer_skips = 0  # the proposer misses this many planned frames, then answers
+        self.planner_hears_fold_steps = True
+        self.fold_steps: list[int] = []  # the coordinator's /defnet/fold_step stamps, in order
         self.requests: list[PoseArray] = []
         self.stops = 0
         self._hanging = None
@@ -70,6 +73,7 @@ class ScriptedCell:
         self.result_pub = node.create_publisher(DiagnosticArray, RESULT_TOPIC, RELIABLE)
         self.goal_pub = node.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
         node.create_subscription(PoseArray, REQUEST_TOPIC, self.on_request, RELIABLE)
+        node.create_subscription(Header, FOLD_STEP_TOPIC, lambda m: self.fold_steps.append(stamp_ns(m.stamp)), GOAL_QOS)
         node.create_service(Trigger, STOP_SERVICE, self.on_stop)
         self.statuses: list[str] = []
         self.debug_images: list[Image] = []
@@ -95,8 +99,9 @@ class ScriptedCell:
     def plan(self, header: Header) -> None:
         outcome = self.outcomes[min(len(self.requests), len(self.outcomes) - 1)]
         steps = self.steps_remaining[min(len(self.requests), len(self.steps_remaining) - 1)]
+        fold_step = self.fold_steps[-1] if self.fold_steps and self.planner_hears_fold_steps else 0
         info = PlanInfo(outcome, f"scripted {outcome}", steps_remaining=steps if outcome == "planned" else 0,
-                        goal_stamp_ns=GOAL_SEC * 10**9)
+                        goal_stamp_ns=GOAL_SEC * 10**9, fold_step_stamp_ns=fold_step)
         if outcome == "planned":
             self.subgoal_pub.publish(numpy_to_image(FOLDED, "32FC1", header))
         if outcome == "planned" and self.proposer_skips:
@@ -241,6 +246,8 @@ def test_the_fold_runs_until_the_plan_is_empty(make_rig):
     assert first.header.frame_id == "base_link" and len(first.poses) == 2
     assert stamp_ns(second.header.stamp) > stamp_ns(first.header.stamp)  # a fresh observation each step
     assert rig.cell.stops == 0
+    # the fold's steps: zero at its start, then before each action the stamp of its observation
+    assert rig.cell.fold_steps == [0, stamp_ns(first.header.stamp), stamp_ns(second.header.stamp)]
     rig.wait(lambda: rig.cell.debug_images and rig.cell.statuses[-1].startswith("idle; last fold: 2 step(s)"),
              "the debug image and the final status")
     assert rig.cell.debug_images[0].encoding == "bgr8" and rig.cell.debug_images[0].width == 600
@@ -344,6 +351,25 @@ def test_a_silent_planner_times_out_and_the_next_fold_works_once_it_is_back(make
     rig.cell.planner_up = True
     rig.cell.outcomes = ["plan_empty"]
     assert rig.call(rig.fold_client).success
+
+
+def test_plans_that_name_no_fold_step_after_an_action_time_out_naming_the_topic(make_rig):
+    """A planner deaf to /defnet/fold_step plans every step as a fold's first: the first action goes,
+    the next step's plans are not replans after it, and the fold says so."""
+    rig = make_rig(plan_timeout_s=0.5)
+    rig.cell.outcomes = ["planned", "planned", "plan_empty"]
+    rig.cell.planner_hears_fold_steps = False
+    rig.set_goal(goal_image())
+
+    answer = rig.call(rig.fold_client)
+
+    assert not answer.success and len(rig.cell.requests) == 1
+    step = stamp_ns(rig.cell.requests[0].header.stamp)
+    assert answer.message.endswith(f"plan info for another fold step than this fold's ({step} ns) only: does "
+                                   "fpm_planner receive /defnet/fold_step?)")
+    rig.cell.planner_hears_fold_steps = True  # the next fold starts at fold step 0 again, and runs
+    rig.cell.outcomes = ["plan_empty"]
+    assert rig.call(rig.fold_client).success and rig.cell.fold_steps[-1] == 0
 
 
 def test_camera_frames_that_stop_time_out_naming_the_camera(make_rig):
