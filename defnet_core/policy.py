@@ -27,6 +27,7 @@ and ``execute(pick_xy, place_xy)``; an ``execute`` that refuses an action raises
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -158,10 +159,10 @@ class PlanResult:
     def rest(self, after: int, replan: "PlanResult") -> "PlanResult":
         """This plan's sub-goals after sub-goal ``after``, planned from ``replan``'s observation and
         node (its decoded sub-goals sharpened with that observation)."""
-        return PlanResult(subgoal_latents=self.subgoal_latents[after + 1:], path=[replan.start_node, *self.path[after + 2:]],
-                          n_shortest_paths=1, start_node=replan.start_node, goal_node=self.goal_node,
-                          goal_distance=self.goal_distance, goal_height=self.goal_height, decode=self.decode,
-                          start_height=replan.start_height, sharpen_m=self.sharpen_m, kept=True)
+        return dataclasses.replace(self, subgoal_latents=self.subgoal_latents[after + 1:],
+                                   path=[replan.start_node, *self.path[after + 2:]], n_shortest_paths=1,
+                                   start_node=replan.start_node, start_height=replan.start_height, kept=True,
+                                   _decoded={})
 
     @property
     def subgoals(self) -> np.ndarray:
@@ -508,9 +509,10 @@ def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None 
     Its stops: the plan is empty, the action is too short, ``max_steps`` actions, and one of ours,
     ``action_budget`` (over_budget): the episode may spend as many actions as its first plan had
     steps plus the config's ``extra_actions`` (default 1), and once the first plan's steps are spent
-    a replan is followed only if it fits in the actions left. With the config's ``keep_plan`` a replan
-    longer than the rest of the plan just acted on gives way to that rest (kept_plan). The IIM retries a fold that did not
-    reach its node, and replans one that went elsewhere; the budget ends an episode whose replans keep
+    a replan is followed only if it fits in the actions left. With the config's ``keep_plan`` a
+    replan longer than the rest of the plan just acted on gives way to that rest (kept_plan). The
+    IIM retries a fold that did not reach its node, and replans one that went elsewhere; the budget
+    ends an episode whose replans keep
     the towel on one node (corrections of 10-20 px the roadmap does not resolve) or lead back through
     earlier states, and it does not start a path it cannot finish: after the planned folds a replan of
     several steps means the towel lies off the roadmap's path (a short fold), and the first fold of

@@ -56,7 +56,8 @@ class FpmPlanner(Node):
                             "lies within this of it (m; 0: as decoded)", 0.0, 0.049)
         self.policy, workspace, kinect = declare_policy(self, seed, sharpen_subgoals_m=sharpen_m)
         self.keep_plan = declare(self, "keep_plan", PolicyConfig.keep_plan,
-                                 "IIM: after an action, a replan longer than the rest of its plan gives way to the rest")
+                                 "IIM: after an action, a replan longer than the rest of its plan gives way to "
+                                 "the rest")
         self.buffer_size = declare(self, "buffer_size", 10, "plans and action infos kept by stamp for the fold step",
                                    1, 1000)
         self.publish_plan_image = declare(self, "publish_plan_image", True, "publish /defnet/plan_image")
@@ -99,8 +100,9 @@ class FpmPlanner(Node):
         if self.fold_step_ns:
             plan, index = self.plans.get(self.fold_step_ns), self.acted_on.get(self.fold_step_ns)
             if plan is None or index is None:
-                self.get_logger().warning(f"fold step {self.fold_step_ns}: no {'plan' if plan is None else 'action info'} "
-                                          "of that stamp kept; the next plans follow the replan")
+                missing = "plan" if plan is None else "action info"
+                self.get_logger().warning(f"fold step {self.fold_step_ns}: no {missing} of that stamp kept; the next "
+                                          "plans follow the replan")
             else:
                 self.last_step = (plan, index)
 

@@ -68,9 +68,9 @@ from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
                                     pose_array_to_points)
 from defnet_ros.graph_messages import (ACTION_TOPIC, BASE_FRAME, DEBUG_IMAGE_TOPIC, FOLD_CANCEL_SERVICE, FOLD_SERVICE,
-                                       FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
-                                       STEP_TIMING_TOPIC, SUBGOAL_TOPIC, GoalDecoder, GoalImageError, PlanInfo, bounded_put, panels_image,
-                                       split_subgoals, stamp_ns)
+                                       FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC,
+                                       RELIABLE, STATUS_TOPIC, STEP_TIMING_TOPIC, SUBGOAL_TOPIC, GoalDecoder,
+                                       GoalImageError, PlanInfo, bounded_put, panels_image, split_subgoals, stamp_ns)
 from defnet_ros.params import declare
 from defnet_ros.ur5_driver import DRIVER_NODE, REQUEST_TOPIC, RESULT_TOPIC, STOP_SERVICE, parse_result
 
@@ -308,8 +308,7 @@ class IimCoordinator(Node):
     def fold(self, goal: Goal) -> FoldReport:
         steps, current, first_plan = 0, None, None
         ready_ns, ready_wall = self.now_ns(), time.monotonic()
-        fold_step = 0  # the stamp of the observation the last action was planned from; 0: none yet
-        self.fold_step_pub.publish(Header(stamp=Time(nanoseconds=fold_step).to_msg()))
+        fold_step = self.publish_fold_step(0)  # the stamp of the observation the last action came from; 0: none
         try:
             while True:
                 self.set_status(f"folding: step {steps + 1}/{self.max_steps}: waiting for a plan")
@@ -336,8 +335,7 @@ class IimCoordinator(Node):
                 if self._cancel.is_set():
                     raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} before action {steps + 1}")
                 motion_start = time.monotonic()
-                fold_step = stamp
-                self.fold_step_pub.publish(Header(stamp=Time(nanoseconds=fold_step).to_msg()))
+                fold_step = self.publish_fold_step(stamp)
                 self.execute(stamp, points, steps)
                 steps += 1
                 ready_ns, now = self.now_ns(), time.monotonic()
@@ -354,6 +352,10 @@ class IimCoordinator(Node):
         iou = mask_iou(self.goal_decoder.mask(current), goal.mask) if current is not None else None
         self.publish_debug(current, None, goal, None)
         return FoldReport(steps, reason, detail, iou)
+
+    def publish_fold_step(self, stamp: int) -> int:
+        self.fold_step_pub.publish(Header(stamp=Time(nanoseconds=stamp).to_msg()))
+        return stamp
 
     def next_step(self, ready_ns: int, goal: Goal, fold_step: int) -> tuple[int, PlanInfo, np.ndarray | None]:
         """(stamp, plan info, action points or None) of the first observation stamped ``settle_s``
