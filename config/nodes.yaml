@@ -65,6 +65,7 @@ fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-
     place_radius_px: 4.0        # FAM: place = pick + the largest flow within this of the pick (0: at the pick, FabricFlowNet's)
     flip_average: true          # FAM: FlowNet averaged over the image's mirror flips (false: the network's own flow)
     skip_reached_subgoals: true # FAM: act towards the plan's first sub-goal the towel has not reached (false: the first)
+    goal_place: true            # FAM: a fold the goal image shows left alone is placed by the goal's flow at its pick
     min_action_px: 10.0         # FAM: a sub-goal it moves the towel less than this for is reached; = iim_coordinator's
     layer_thickness_m: 0.008    # place height = surface under it + one layer (sim.yaml: two particle radii)
     buffer_size: 10             # observations (and unmatched sub-goals) kept by stamp

@@ -10,7 +10,9 @@ search, all shortest paths of several hops and decoding intermediate nodes. Obse
 - ``step``: DeFNetPolicy.step (plan + the action towards its first sub-goal not reached);
 - ``iim_step``: one iteration of run_iim (plan, act, execute, observe and the episode's
   bookkeeping) over an environment whose execute and observe cost nothing;
-- ``plan`` and ``act`` alone.
+- ``plan`` and ``act`` alone;
+- ``goal_place``: the one FlowNet pass a step adds where its fold is placed by the goal's flow
+  (act_on_plan's ``goal_place``: a step there costs ``step`` + ``goal_place``).
 """
 
 from __future__ import annotations
@@ -122,4 +124,6 @@ def bench_policy(nodes: int = 1000, repeats: int = 50, seed: int = 0) -> dict:
     figures.update(_figures("iim_step", np.diff(env.times)[1:] * 1000.0))  # the first iteration is a warm-up
     figures.update(_figures("plan", _timed(lambda: policy.plan(start, goal), repeats)))
     figures.update(_figures("act", _timed(lambda: policy.act(start, plan.subgoal(0)), repeats)))
+    pick_uv = policy.act(start, plan.subgoal(0)).pick_uv
+    figures.update(_figures("goal_place", _timed(lambda: policy.act_from_pick(start, goal, pick_uv, True), repeats)))
     return figures

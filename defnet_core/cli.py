@@ -63,7 +63,7 @@ def _bench(args) -> int:
 def _policy_flags(args) -> dict:
     """The policy settings given on the command line; the ones left out keep PolicyConfig's defaults."""
     names = ("extra_actions", "place_radius_px", "place_gain", "flip_average", "skip_reached_subgoals",
-             "sharpen_subgoals_m", "keep_plan")
+             "sharpen_subgoals_m", "keep_plan", "goal_place")
     return {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
 
 
@@ -280,6 +280,10 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--keep-plan", action=argparse.BooleanOptionalAction, default=None,
                           help="the IIM: a replan longer than the rest of the plan just acted on gives way to that "
                                "rest (default on; --no-keep-plan: every replan is followed, the paper's)")
+    evaluate.add_argument("--goal-place", action=argparse.BooleanOptionalAction, default=None,
+                          help="the FAM: an intermediate fold the goal image shows left alone at its place is "
+                               "placed by the goal image's flow at its pick (default on; --no-goal-place: the "
+                               "sub-goal's flow)")
     evaluate.add_argument("--no-figures", action="store_true", help="write the tables only")
     evaluate.set_defaults(run=_eval)
     train = verbs.add_parser("train", help="train a part (or all, in order) into a model folder",

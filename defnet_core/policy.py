@@ -16,9 +16,10 @@
   when the plan is empty, when the action is shorter than ``min_action_px`` (FabricFlowNet drops
   actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why. The action is the
   FAM's towards the plan's first sub-goal not yet reached (``act_on_plan``): a sub-goal towards
-  which the FAM moves the towel less than ``min_action_px`` is one the towel already shows. A
-  replan longer than the rest of the plan just acted on is set aside for that rest (``keep_plan``,
-  :func:`kept_plan`).
+  which the FAM moves the towel less than ``min_action_px`` is one the towel already shows; an
+  intermediate fold the goal image shows left alone takes its place from the flow towards the goal
+  (``goal_place``, :func:`fold_left_alone`). A replan longer than the rest of the plan just acted
+  on is set aside for that rest (``keep_plan``, :func:`kept_plan`).
 
 No ROS and no simulator here: an environment is anything with ``observe() -> HeightMapObservation``
 and ``execute(pick_xy, place_xy)``; an ``execute`` that refuses an action raises
@@ -39,8 +40,8 @@ import torch
 from defnet_core.config import require
 from defnet_core.lsr import NoPathError, Roadmap
 from defnet_core.models.checkpoint import load_model, save_checkpoint
-from defnet_core.models.flownet import flip_averaged_flow
-from defnet_core.models.picknet import pick_and_place_from_flow
+from defnet_core.models.flownet import flip_averaged_flow, flow_folding_down
+from defnet_core.models.picknet import flow_at_pick, pick_and_place_from_flow
 from defnet_core.perception import HeightMapObservation, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
 
@@ -74,6 +75,7 @@ class PolicyConfig:
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
     extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
     keep_plan: bool = True  # IIM: a replan longer than the rest of the plan just acted on gives way to it (kept_plan)
+    goal_place: bool = True  # FAM: a fold the goal shows left alone is placed by the goal's flow (act_on_plan)
     seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
     device: str = "cpu"
     mask_threshold_m: float | None = None  # cloth = height above this; None: config/camera.yaml's threshold
@@ -92,6 +94,7 @@ class PolicyConfig:
         require(isinstance(self.skip_reached_subgoals, bool),
                 f"skip_reached_subgoals must be a bool, got {self.skip_reached_subgoals!r}")
         require(isinstance(self.keep_plan, bool), f"keep_plan must be a bool, got {self.keep_plan!r}")
+        require(isinstance(self.goal_place, bool), f"goal_place must be a bool, got {self.goal_place!r}")
         require(isinstance(self.sharpen_subgoals_m, (int, float)) and not isinstance(self.sharpen_subgoals_m, bool)
                 and math.isfinite(self.sharpen_subgoals_m) and 0 <= self.sharpen_subgoals_m < 0.05,
                 f"sharpen_subgoals_m must be a number in [0, 0.05) m, got {self.sharpen_subgoals_m!r}")
@@ -365,7 +368,9 @@ class DeFNetPolicy:
         (a replan after three of four folds whose first node the towel already shows: run_iim's
         action_too_short with a corner unfolded, BENCHMARKS.md). When no sub-goal gives an action, the
         last one's (too short) is returned and the IIM stops. With ``skip_reached_subgoals`` off, the
-        first sub-goal's action, the paper's rule."""
+        first sub-goal's action, the paper's rule. With ``goal_place``, an intermediate fold that the
+        goal image shows left alone (fold_left_alone) keeps its pick and takes its place from the flow
+        towards the goal image, the plan's last sub-goal, there (act_from_pick)."""
         if len(subgoals) == 0:
             raise PolicyInputError("the plan holds no sub-goal to act towards")
         last = len(subgoals) - 1 if self.config.skip_reached_subgoals else 0
@@ -373,7 +378,30 @@ class DeFNetPolicy:
             action = self.act(observation, subgoals[i])
             if not action.too_short:
                 break
+        goal = len(subgoals) - 1
+        if (self.config.goal_place and not action.too_short and i < goal
+                and fold_left_alone(subgoals[i], subgoals[goal], action.place_uv)):
+            going_up = bool(action.place_uv[1] < action.pick_uv[1])
+            towards_goal = self.act_from_pick(observation, subgoals[goal], action.pick_uv, going_up)
+            if not towards_goal.too_short:  # the goal's flow does not move that pick: keep the sub-goal's
+                action = towards_goal
         return i, action
+
+    @torch.inference_mode()
+    def act_from_pick(self, observation, target, pick_uv, going_up: bool) -> Action:
+        """The FAM's action at the given pick: place = pick + the flow towards ``target`` read there,
+        for a fold going up the image (v decreasing) or not. One FlowNet pass in the direction the
+        network reaches further (flow_folding_down), not the flip average: it comes on top of the
+        sub-goal's action in the same step, and four passes more would take the step past bench
+        policy's 30 ms (BENCHMARKS.md)."""
+        current = self.height_map(observation, "observation")
+        cloth = self.cloth_mask(observation, current, "observation")
+        pair = torch.from_numpy(np.stack([current, self.height_map(target, "subgoal")])[None]).to(self.device)
+        flow = flow_folding_down(self.flownet, pair, going_up)[0]
+        flow = (flow * torch.from_numpy(cloth).to(self.device)).cpu().numpy().astype(np.float64)
+        shift = self.config.place_gain * flow_at_pick(flow, pick_uv, self.config.place_radius_px)
+        place = np.clip(np.asarray(pick_uv, dtype=np.float64) + shift, 0, flow.shape[-1] - 1)
+        return Action.from_pixels(pick_uv, place, self.workspace, self.config.min_action_px)
 
     @torch.inference_mode()
     def act_apm(self, observation, next_latent) -> Action:
@@ -393,6 +421,31 @@ class DeFNetPolicy:
         """One FPM + FAM step: the plan and the IIM's action for it (act_on_plan; None: plan empty)."""
         plan = self.plan(observation, goal)
         return plan, (None if plan.is_empty else self.act_on_plan(observation, plan)[1])
+
+
+# fold_left_alone: the place's neighbourhood (a grasped corner's flap, ~2-3 cm) and "lowered" as
+# more than half a layer (8 mm, config/sim.yaml) below the sub-goal's own height there
+LEFT_ALONE_RADIUS_PX = 10.0
+LEFT_ALONE_TOLERANCE_M = 0.004
+
+
+def fold_left_alone(acted, goal, place_uv) -> bool:
+    """Whether the ``goal`` image lies nowhere lower than the sub-goal ``acted`` towards within
+    LEFT_ALONE_RADIUS_PX of the fold's place: the flap this fold lays down is not folded again, so
+    where the goal image has it is where it ends. Layers stacked on it (corners meeting at the
+    centre) only raise it; a flap folded again leaves the goal lower there. The plan's sub-goals
+    between are not asked: each is one decode more (nearly a FlowNet pass, BENCHMARKS.md), and a
+    decoded node is the blurred one.
+
+    A fold towards a decoded one-corner node runs some 20 px further along the fold than FFN's
+    towards the goal image (BENCHMARKS.md, "The IIM's stops", fifth look), and the goal image is
+    sharp; but a flap folded again later (the double triangle's first fold) must go where the
+    sub-goal has it, which no flow tells (the goal's flow at that pick points past it)."""
+    acted = np.asarray(acted)
+    h, w = acted.shape
+    vv, uu = np.mgrid[:h, :w]
+    near = (uu - place_uv[0]) ** 2 + (vv - place_uv[1]) ** 2 <= LEFT_ALONE_RADIUS_PX ** 2
+    return float((acted[near] - np.asarray(goal)[near]).max()) <= LEFT_ALONE_TOLERANCE_M
 
 
 def sharpen_subgoal(decoded: np.ndarray, start: np.ndarray, goal: np.ndarray, tolerance_m: float) -> np.ndarray:

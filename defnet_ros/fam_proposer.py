@@ -71,11 +71,14 @@ class FamProposer(Node):
                                "FAM: average FlowNet over the image's mirror flips (false: the network's own flow)")
         skip_reached = declare(self, "skip_reached_subgoals", PolicyConfig.skip_reached_subgoals,
                                "FAM: act towards the first sub-goal the towel has not reached (false: the first)")
+        goal_place = declare(self, "goal_place", PolicyConfig.goal_place,
+                             "FAM: a fold the goal image shows left alone is placed by the goal's flow at its pick")
         min_action_px = declare(self, "min_action_px", PolicyConfig.min_action_px,
                                 "FAM: a sub-goal it moves the towel less than this for (observation px) is reached; "
                                 "iim_coordinator's min_action_px", 0.0, 1000.0)
         self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px,
                                                         flip_average=flip_average, skip_reached_subgoals=skip_reached,
+                                                        goal_place=goal_place,
                                                         min_action_px=min_action_px)
         self.layer_thickness_m = declare(self, "layer_thickness_m", 0.008,
                                          "the place is this far above the surface under it: one cloth layer (m)",

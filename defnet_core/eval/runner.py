@@ -61,6 +61,7 @@ class EvalConfig:
     skip_reached_subgoals: bool = PolicyConfig.skip_reached_subgoals  # the IIM's action: first sub-goal not reached
     sharpen_subgoals_m: float = PolicyConfig.sharpen_subgoals_m  # the FPM's sub-goals: observed heights within this
     keep_plan: bool = PolicyConfig.keep_plan  # the IIM: a replan longer than the rest of the last plan gives way to it
+    goal_place: bool = PolicyConfig.goal_place  # the FAM: a fold the goal shows left alone placed by the goal's flow
     figures: bool = True
 
     def __post_init__(self):
@@ -80,7 +81,8 @@ class EvalConfig:
         return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions,
                             place_radius_px=self.place_radius_px, place_gain=self.place_gain,
                             flip_average=self.flip_average, skip_reached_subgoals=self.skip_reached_subgoals,
-                            sharpen_subgoals_m=self.sharpen_subgoals_m, keep_plan=self.keep_plan)
+                            sharpen_subgoals_m=self.sharpen_subgoals_m, keep_plan=self.keep_plan,
+                            goal_place=self.goal_place)
 
     def steps_for(self, tier: int) -> int:
         return 2 * tier if self.max_steps is None else self.max_steps
@@ -293,6 +295,7 @@ def _check_run_settings(config: EvalConfig) -> None:
                 "place_gain": config.place_gain, "flip_average": config.flip_average,
                 "skip_reached_subgoals": config.skip_reached_subgoals,
                 "sharpen_subgoals_m": config.sharpen_subgoals_m, "keep_plan": config.keep_plan,
+                "goal_place": config.goal_place,
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"

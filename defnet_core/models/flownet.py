@@ -144,6 +144,20 @@ def flip_averaged_flow(flownet: nn.Module, pairs: torch.Tensor) -> torch.Tensor:
     return total / len(flips)
 
 
+def flow_folding_down(flownet: nn.Module, pairs: torch.Tensor, going_up: bool) -> torch.Tensor:
+    """``flownet(pairs)`` in one pass, through the upside-down pair when the fold goes up the image.
+
+    The trained FlowNet's flow reaches 0.92 of a fold going down the image (v increasing) and
+    0.85-0.87 of one going up (BENCHMARKS.md, ``place_reach_by_direction``); a pair turned upside down
+    is a fold going down, and its flow, flipped back with the v component negated, is the flow of
+    the pair. One pass where flip_averaged_flow takes four, for a fold whose direction is known.
+    (B, 2, H, W) -> (B, 2, H, W)."""
+    if not going_up:
+        return flownet(pairs)
+    flow = torch.flip(flownet(torch.flip(pairs, (2,))), (2,))
+    return flow * torch.tensor([1.0, -1.0], dtype=flow.dtype, device=flow.device).view(1, 2, 1, 1)
+
+
 def masked_epe_loss(pred: torch.Tensor, target: torch.Tensor, mask: torch.Tensor,
                     motion_weight_px: float = 0.0) -> torch.Tensor:
     """FabricFlowNet's masked end-point error: per image, the L2 norm of (gt - pred * mask) summed

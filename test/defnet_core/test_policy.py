@@ -18,7 +18,8 @@ from defnet_core.models.flownet import flip_averaged_flow
 from defnet_core.models.picknet import flow_at_pick
 from defnet_core.perception import HeightMapObservation
 from defnet_core.policy import (STOP_REASONS, Action, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
-                                PolicyModelError, kept_plan, over_budget, run_iim, sharpen_subgoal)
+                                PolicyModelError, fold_left_alone, kept_plan, over_budget, run_iim,
+                                sharpen_subgoal)
 from defnet_core.workspace import WorkspaceConfig
 from sim_bridge.cell import SimCell
 from sim_bridge.goals import GoalLibrary
@@ -237,6 +238,38 @@ def test_act_on_plan_acts_towards_the_first_sub_goal_not_reached(models, chain, 
         policy.act_on_plan(states[0], subgoals[:0])
 
 
+def test_a_fold_is_left_alone_when_the_goal_is_nowhere_lower_near_its_place():
+    flap = np.zeros((40, 40), np.float32)
+    flap[15:25, 15:25] = 0.016  # two layers where the fold lays its flap, around (u, v) = (20, 20)
+    stacked = flap + np.where(flap > 0, 0.008, 0).astype(np.float32)  # a layer more on top: only higher
+    assert fold_left_alone(flap, stacked, np.array([20.0, 20.0]))
+    refolded = flap.copy()
+    refolded[22, 22] = 0.011  # 5 mm lower at 2.8 px from the place: that flap is folded again
+    assert not fold_left_alone(flap, refolded, np.array([20.0, 20.0]))
+    assert fold_left_alone(flap, refolded, np.array([35.0, 35.0]))  # 18 px away: another part of the towel
+    assert fold_left_alone(flap, flap - 0.003, np.array([20.0, 20.0]))  # within 4 mm: the same layers
+
+
+def test_a_fold_left_alone_takes_its_place_from_the_goal_flow_at_its_pick(models, chain, states):
+    policy = make_policy(models, chain, min_action_px=0.0)
+    one, two = states[1].height, states[2].height
+    # the goal keeps every height of the sub-goal or more: the fold is left alone, its place is the goal's
+    goal = np.maximum(one, two)
+    index, action = policy.act_on_plan(states[0], np.stack([one, goal]))
+    towards_subgoal = policy.act(states[0], one)
+    going_up = bool(towards_subgoal.place_uv[1] < towards_subgoal.pick_uv[1])
+    towards_goal = policy.act_from_pick(states[0], goal, action.pick_uv, going_up)
+    assert index == 0 and np.array_equal(action.pick_uv, towards_subgoal.pick_uv)
+    np.testing.assert_array_equal(action.place_uv, towards_goal.place_uv)
+    # a goal lower wherever there is cloth folds every flap again: the sub-goal's own action
+    refolded = np.where(one > 0, one - 0.008, 0).astype(np.float32)
+    _, action = policy.act_on_plan(states[0], np.stack([one, refolded]))
+    np.testing.assert_array_equal(action.place_uv, towards_subgoal.place_uv)
+    # the goal itself (the plan's last sub-goal) and the rule off: the FAM's action towards it
+    _, action = make_policy(models, chain, min_action_px=0.0, goal_place=False).act_on_plan(states[0], np.stack([one, goal]))
+    np.testing.assert_array_equal(action.place_uv, towards_subgoal.place_uv)
+
+
 def test_iim_goes_on_past_a_reached_sub_goal_and_stops_when_the_fam_sees_none(models, chain, states):
     # flat -> two corners in plans [one corner (decoded), goal]: the FAM moves 4 px towards the
     # decoded node and 30 px towards the goal; the towel then shows the goal (plan empty)
@@ -442,6 +475,8 @@ def test_policy_config_is_validated():
         PolicyConfig(sharpen_subgoals_m=-0.001)
     with pytest.raises(ConfigError, match="keep_plan must be a bool, got 1"):
         PolicyConfig(keep_plan=1)
+    with pytest.raises(ConfigError, match="goal_place must be a bool, got 'no'"):
+        PolicyConfig(goal_place="no")
 
 
 def test_save_and_load_give_the_same_policy(models, chain, states, tmp_path):

@@ -86,9 +86,10 @@ def test_the_action_is_the_policys_in_base_link_on_the_table(graph, model_dir, t
 
 def test_the_place_rule_is_a_parameter(model_dir, towels):
     flat, folded = towels
-    graph = proposer_graph(model_dir, place_radius_px=0.0, flip_average=False)
+    graph = proposer_graph(model_dir, place_radius_px=0.0, flip_average=False, goal_place=False)
     try:
-        assert graph.node.policy.config.place_radius_px == 0.0 and not graph.node.policy.config.flip_average
+        config = graph.node.policy.config
+        assert config.place_radius_px == 0.0 and not config.flip_average and not config.goal_place
         expected = DeFNetPolicy.load(model_dir, PolicyConfig(min_action_px=0.0, place_radius_px=0.0,
                                                              flip_average=False)).act(flat, folded)
         assert graph.node.policy.act(flat, folded).place_uv.tolist() == expected.place_uv.tolist()

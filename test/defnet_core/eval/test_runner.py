@@ -110,7 +110,7 @@ def test_eval_runs_reports_and_resumes(tmp_path, goals_file, model_dir):
     with pytest.raises(EvalError, match="holds a run with other settings \\(keep_plan\\)"):
         run_eval(config(out, goals_file, model_dir, keep_plan=False), progress=False)
     stored = json.loads((out / "run.json").read_text())
-    assert stored["place_radius_px"] == 4.0 and stored["place_gain"] == 1.0 and stored["keep_plan"] is True
+    assert stored["place_radius_px"] == 4.0 and stored["place_gain"] == 1.0 and stored["keep_plan"] is True and stored["goal_place"] is True
 
 
 def test_a_failing_episode_is_recorded_and_the_rest_go_on(tmp_path, goals_file, model_dir, monkeypatch):

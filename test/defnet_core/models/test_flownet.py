@@ -3,7 +3,7 @@ import pytest
 import torch
 
 from defnet_core.config import ConfigError
-from defnet_core.models.flownet import FlowNet, FlowNetConfig, flip_averaged_flow, masked_epe_loss
+from defnet_core.models.flownet import FlowNet, FlowNetConfig, flip_averaged_flow, flow_folding_down, masked_epe_loss
 
 TINY = FlowNetConfig(image_size=72, widths=(4, 4, 8, 8, 8))
 
@@ -85,6 +85,25 @@ def test_flip_averaging_by_hand_cancels_a_flow_that_ignores_the_images():
     # flipped back and negated along the flip: (3, 4), (-3, 4), (3, -4), (-3, -4); their mean is 0
     averaged = flip_averaged_flow(ConstantFlow(), torch.rand(2, 2, 8, 8))
     assert averaged.shape == (2, 2, 8, 8) and torch.allclose(averaged, torch.zeros_like(averaged))
+
+
+class RowFlow(torch.nn.Module):
+    """A 'network' whose flow is (its input's top-left height x 1000, the row index) px."""
+
+    def forward(self, pairs):
+        rows = torch.arange(pairs.shape[2], dtype=pairs.dtype).view(1, -1, 1).expand(len(pairs), -1, pairs.shape[3])
+        return torch.stack([pairs[:, 0, :1, :1].expand_as(rows) * 1000, rows], dim=1)
+
+
+def test_flow_folding_down_turns_the_pair_upside_down_for_a_fold_going_up():
+    pairs = torch.zeros(1, 2, 4, 3)
+    pairs[0, 0, 0, 0], pairs[0, 0, 3, 0] = 0.001, 0.002  # top-left 1 mm, bottom-left 2 mm
+    down = flow_folding_down(RowFlow(), pairs, going_up=False)
+    assert down[0, 0, 0, 0] == 1.0 and down[0, 1, :, 0].tolist() == [0.0, 1.0, 2.0, 3.0]  # the network's own
+    up = flow_folding_down(RowFlow(), pairs, going_up=True)
+    # the network saw the rows reversed: top-left 2 mm; its row index read back upside down and
+    # negated along v: row r gets -(3 - r)
+    assert up[0, 0, 0, 0] == 2.0 and up[0, 1, :, 0].tolist() == [-3.0, -2.0, -1.0, 0.0]
 
 
 def test_flip_averaged_flow_of_a_mirrored_pair_is_the_mirrored_flow():
