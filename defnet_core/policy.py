@@ -41,7 +41,7 @@ from defnet_core.config import require
 from defnet_core.lsr import NoPathError, Roadmap
 from defnet_core.models.checkpoint import load_model, save_checkpoint
 from defnet_core.models.flownet import flip_averaged_flow, flow_folding_down
-from defnet_core.models.picknet import flow_at_pick, pick_and_place_from_flow
+from defnet_core.models.picknet import pick_and_place_from_flow, place_from_flow
 from defnet_core.perception import HeightMapObservation, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
 
@@ -347,13 +347,7 @@ class DeFNetPolicy:
         """FAM: the pick-and-place from ``observation`` towards ``subgoal`` (paper eq. a_i = pi_a(I_i, I_i+1)).
         ``observation`` may be a planned image (a bare height map): its cloth is then what lies above
         the cloth threshold."""
-        current = self.height_map(observation, "observation")
-        cloth = self.cloth_mask(observation, current, "observation")
-        target = self.height_map(subgoal, "subgoal")
-        pair = torch.from_numpy(np.stack([current, target])[None]).to(self.device)
-        # PickNet learnt on ground-truth flow, zero off the cloth: mask the dense prediction (picknet.py)
-        flow = (flip_averaged_flow(self.flownet, pair) if self.config.flip_average else self.flownet(pair))[0]
-        flow = flow * torch.from_numpy(cloth).to(self.device)
+        cloth, flow = self._masked_flow(observation, subgoal, self._fam_flow)
         logits = self.picknet(flow[None])[0, 0]
         pick_place = pick_and_place_from_flow(flow, logits, cloth, self.config.min_action_px, self.picknet.config,
                                               self.config.place_radius_px, self.config.place_gain)
@@ -394,14 +388,21 @@ class DeFNetPolicy:
         network reaches further (flow_folding_down), not the flip average: it comes on top of the
         sub-goal's action in the same step, and four passes more would take the step past bench
         policy's 30 ms (BENCHMARKS.md)."""
+        _, flow = self._masked_flow(observation, target, lambda pair: flow_folding_down(self.flownet, pair, going_up))
+        place = place_from_flow(flow.cpu().numpy().astype(np.float64), pick_uv, self.config.place_radius_px,
+                                self.config.place_gain)
+        return Action.from_pixels(pick_uv, place, self.workspace, self.config.min_action_px)
+
+    def _fam_flow(self, pair: torch.Tensor) -> torch.Tensor:
+        return flip_averaged_flow(self.flownet, pair) if self.config.flip_average else self.flownet(pair)
+
+    def _masked_flow(self, observation, target, flow_of) -> tuple[np.ndarray, torch.Tensor]:
+        """The current cloth mask (S, S) and ``flow_of``'s (2, S, S) flow of the (observation, target)
+        pair, zero off that cloth: PickNet learnt on ground-truth flow, zero off the cloth (picknet.py)."""
         current = self.height_map(observation, "observation")
         cloth = self.cloth_mask(observation, current, "observation")
         pair = torch.from_numpy(np.stack([current, self.height_map(target, "subgoal")])[None]).to(self.device)
-        flow = flow_folding_down(self.flownet, pair, going_up)[0]
-        flow = (flow * torch.from_numpy(cloth).to(self.device)).cpu().numpy().astype(np.float64)
-        shift = self.config.place_gain * flow_at_pick(flow, pick_uv, self.config.place_radius_px)
-        place = np.clip(np.asarray(pick_uv, dtype=np.float64) + shift, 0, flow.shape[-1] - 1)
-        return Action.from_pixels(pick_uv, place, self.workspace, self.config.min_action_px)
+        return cloth, flow_of(pair)[0] * torch.from_numpy(cloth).to(self.device)
 
     @torch.inference_mode()
     def act_apm(self, observation, next_latent) -> Action:

@@ -42,6 +42,11 @@ class EvalError(ConfigError):
     """An evaluation cannot run as asked (settings differ from the folder's run, bad goal cache, ...)."""
 
 
+# EvalConfig's fields that set the policy (EvalConfig.policy_config), in run.json's order
+POLICY_FIELDS = ("min_action_px", "extra_actions", "place_radius_px", "place_gain", "flip_average",
+                 "skip_reached_subgoals", "sharpen_subgoals_m", "keep_plan", "goal_place")
+
+
 @dataclass(frozen=True)
 class EvalConfig:
     out_dir: str
@@ -78,11 +83,11 @@ class EvalConfig:
         self.policy_config()  # extra_actions, place_radius_px: the policy's own checks, before any episode
 
     def policy_config(self) -> PolicyConfig:
-        return PolicyConfig(min_action_px=self.min_action_px, extra_actions=self.extra_actions,
-                            place_radius_px=self.place_radius_px, place_gain=self.place_gain,
-                            flip_average=self.flip_average, skip_reached_subgoals=self.skip_reached_subgoals,
-                            sharpen_subgoals_m=self.sharpen_subgoals_m, keep_plan=self.keep_plan,
-                            goal_place=self.goal_place)
+        return PolicyConfig(**self.policy_settings())
+
+    def policy_settings(self) -> dict:
+        """The fields of this config that set the policy (POLICY_FIELDS), by name."""
+        return {name: getattr(self, name) for name in POLICY_FIELDS}
 
     def steps_for(self, tier: int) -> int:
         return 2 * tier if self.max_steps is None else self.max_steps
@@ -289,13 +294,7 @@ def _model_fingerprint(model_dir) -> str:
 def _check_run_settings(config: EvalConfig) -> None:
     from sim_bridge.oracle import sim_config_for
 
-    settings = {"format": RUN_FORMAT, "seed": config.seed, "max_steps": config.max_steps,
-                "min_action_px": config.min_action_px, "extra_actions": config.extra_actions,
-                "place_radius_px": config.place_radius_px,
-                "place_gain": config.place_gain, "flip_average": config.flip_average,
-                "skip_reached_subgoals": config.skip_reached_subgoals,
-                "sharpen_subgoals_m": config.sharpen_subgoals_m, "keep_plan": config.keep_plan,
-                "goal_place": config.goal_place,
+    settings = {"format": RUN_FORMAT, "seed": config.seed, "max_steps": config.max_steps, **config.policy_settings(),
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"

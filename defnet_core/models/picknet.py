@@ -178,9 +178,15 @@ def pick_and_place_from_flow(flow, logits, cloth_mask, min_action_px: float, con
 
     if not np.any(flow):
         return PickPlace(pick_uv=pick, place_uv=pick.astype(np.float64), length_px=0.0, too_short=True)
-    place = np.clip(pick + place_gain * flow_at_pick(flow, pick, place_radius_px), 0, w - 1)
+    place = place_from_flow(flow, pick, place_radius_px, place_gain)
     length = float(np.linalg.norm(place - pick))
     return PickPlace(pick_uv=pick, place_uv=place, length_px=length, too_short=length < min_action_px)
+
+
+def place_from_flow(flow: np.ndarray, pick_uv, radius_px: float = 0.0, gain: float = 1.0) -> np.ndarray:
+    """The FAM's place (u, v) for a pick: pick + gain x flow_at_pick, clipped to the image. flow: (2, H, W)."""
+    return np.clip(np.asarray(pick_uv, dtype=np.float64) + gain * flow_at_pick(flow, pick_uv, radius_px), 0,
+                   flow.shape[-1] - 1)
 
 
 def flow_at_pick(flow: np.ndarray, pick_uv, radius_px: float = 0.0) -> np.ndarray:
