@@ -12,7 +12,13 @@ search, all shortest paths of several hops and decoding intermediate nodes. Obse
   bookkeeping) over an environment whose execute and observe cost nothing;
 - ``plan`` and ``act`` alone;
 - ``goal_place``: the one FlowNet pass a step adds where its fold is placed by the goal's flow
-  (act_on_plan's ``goal_place``: a step there costs ``step`` + ``goal_place``).
+  (act_on_plan's ``goal_place``);
+- ``step_goal_place``: a whole step that takes that rule: the plan, then act_on_plan over the first
+  sub-goal and a goal image that shows the fold left alone (the sub-goal itself), so the step pays
+  the sub-goal's action, the check and the goal's pass, as an intermediate fold of the IIM does;
+  ``step_goal_place_ratio``: its median over ``step``'s.
+
+All but ``iim_step`` are timed side by side, one call of each in turn (_timed_side_by_side).
 """
 
 from __future__ import annotations
@@ -88,13 +94,16 @@ class _FreeEnv:
         pass
 
 
-def _timed(fn, repeats: int) -> np.ndarray:
-    times = []
+def _timed_side_by_side(fns: dict, repeats: int) -> dict[str, np.ndarray]:
+    """{name: (repeats,) ms}: the calls taken in turn, one of each per round, so a shared machine's
+    speed, which drifts over seconds, weighs on every figure alike and their ratios hold."""
+    times = {name: [] for name in fns}
     for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - start)
-    return np.array(times) * 1000.0
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    return {name: np.array(ms) * 1000.0 for name, ms in times.items()}
 
 
 def _figures(prefix: str, ms: np.ndarray) -> dict:
@@ -118,12 +127,25 @@ def bench_policy(nodes: int = 1000, repeats: int = 50, seed: int = 0) -> dict:
     figures = {"threads": torch.get_num_threads(), "roadmap_nodes": nodes,
                "roadmap_edges": policy.roadmap.graph.number_of_edges(), "path_nodes": len(plan.path),
                "n_shortest_paths": plan.n_shortest_paths, "repeats": repeats}
-    figures.update(_figures("step", _timed(lambda: policy.step(start, goal), repeats)))
+    pick_uv = policy.act(start, plan.subgoal(0)).pick_uv
+    timed = _timed_side_by_side({
+        "step": lambda: policy.step(start, goal),
+        "step_goal_place": lambda: _step_taking_goal_place(policy, start, goal),
+        "plan": lambda: policy.plan(start, goal),
+        "act": lambda: policy.act(start, plan.subgoal(0)),
+        "goal_place": lambda: policy.act_from_pick(start, goal, pick_uv, True),
+    }, repeats)
+    for name, ms in timed.items():
+        figures.update(_figures(name, ms))
+    figures["step_goal_place_ratio"] = round(float(np.median(timed["step_goal_place"]) / np.median(timed["step"])), 3)
     env = _FreeEnv(start)
     run_iim(policy, env, goal, max_steps=repeats + 1)
     figures.update(_figures("iim_step", np.diff(env.times)[1:] * 1000.0))  # the first iteration is a warm-up
-    figures.update(_figures("plan", _timed(lambda: policy.plan(start, goal), repeats)))
-    figures.update(_figures("act", _timed(lambda: policy.act(start, plan.subgoal(0)), repeats)))
-    pick_uv = policy.act(start, plan.subgoal(0)).pick_uv
-    figures.update(_figures("goal_place", _timed(lambda: policy.act_from_pick(start, goal, pick_uv, True), repeats)))
     return figures
+
+
+def _step_taking_goal_place(policy: DeFNetPolicy, start, goal) -> None:
+    plan = policy.plan(start, goal)
+    subgoal = plan.subgoal(0)
+    # a goal image equal to the sub-goal is nowhere lower than it: fold_left_alone holds at any place
+    policy.act_on_plan(start, np.stack([subgoal, subgoal]))
