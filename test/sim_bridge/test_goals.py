@@ -1,8 +1,10 @@
+import numpy as np
 import pytest
 import yaml
 
 from defnet_core.config import ConfigError
-from sim_bridge.goals import Fold, GoalError, GoalLibrary
+from sim_bridge.fold_geometry import ideal_mirrored_fold
+from sim_bridge.goals import Fold, Goal, GoalError, GoalLibrary
 
 
 def write(tmp_path, data):
@@ -21,17 +23,49 @@ def test_shipped_library_has_the_tiers():
         assert len(goal.folds) == goal.tier
 
 
-def test_validation_goals_are_the_evaluation_goals_mirrored():
-    # they choose the policy's settings, so none may be an evaluation goal's own fold sequence
+def ideal_result(goal, n: int = 41) -> np.ndarray:
+    """(n * n, 3) material points of a unit towel after the goal's folds, each the ideal mirrored fold
+    of its pick onto its place (fold_geometry), in the flat towel's (s, t) coordinates."""
+    s, t = np.meshgrid(np.linspace(0, 1, n), np.linspace(0, 1, n))
+    material = np.stack([s.ravel(), t.ravel()], axis=1)
+    points = np.column_stack([material, np.zeros(len(material))])
+    for fold in goal.folds:
+        pick = points[np.argmin(np.linalg.norm(material - fold.pick, axis=1)), :2]
+        points = ideal_mirrored_fold(points, pick, np.asarray(fold.place), layer_height=0.03)
+    return points
+
+
+def footprint(points, cell: float = 0.05) -> set:
+    return set(map(tuple, np.floor(points[:, :2] / cell).astype(int).tolist()))
+
+
+def test_no_validation_goal_folds_an_evaluation_goals_state_or_image():
+    # the validation goals choose the policy's settings, so none may put the towel where an evaluation
+    # goal does: the same corners in another order, or the double triangle mirrored (s -> 1 - s), its
+    # own two folds reversed, which lays every point where the double triangle does in other layers
     evaluation, validation = GoalLibrary.load(), GoalLibrary.load("validation_goals.yaml")
-    assert set(validation.goals) == {f"{name}_mirrored" for name in evaluation.goals}
-    for name, goal in evaluation.goals.items():
-        mirrored = validation.get(f"{name}_mirrored")
-        assert mirrored.tier == goal.tier
-        assert mirrored.folds == tuple(Fold(pick=(1.0 - f.pick[0], f.pick[1]), place=(1.0 - f.place[0], f.place[1]))
-                                       for f in goal.folds)
-        assert mirrored.folds != goal.folds
-    assert validation.get("corner_in_mirrored").folds == (Fold(pick=(1.0, 0.0), place=(0.5, 0.5)),)
+    assert sorted(g.tier for g in validation.goals.values()) == sorted(g.tier for g in evaluation.goals.values())
+    results = {name: ideal_result(goal) for name, goal in evaluation.goals.items()}
+    for name, goal in validation.goals.items():
+        assert len(goal.folds) == goal.tier
+        points, area = ideal_result(goal), footprint(ideal_result(goal))
+        for other, other_points in results.items():
+            distance = np.linalg.norm(points[:, :2] - other_points[:, :2], axis=1).mean()
+            iou = len(area & footprint(other_points)) / len(area | footprint(other_points))
+            assert distance > 0.01 and iou < 0.95, f"{name} folds {other} again: {distance:.3f} apart, IoU {iou:.2f}"
+
+
+def test_the_ideal_result_catches_a_reordered_goal_and_a_reversed_stack():
+    library = GoalLibrary.load()
+    reordered = Goal("reordered", 4, tuple(reversed(library.get("all_corners_in").folds)))
+    np.testing.assert_allclose(ideal_result(reordered)[:, :2], ideal_result(library.get("all_corners_in"))[:, :2])
+    double = library.get("double_triangle")
+    reversed_stack = Goal("reversed", 2, tuple(Fold(pick=(1 - f.pick[0], f.pick[1]), place=(1 - f.place[0], f.place[1]))
+                                               for f in double.folds))
+    # every point lands where it does in the double triangle; only the order of the layers differs,
+    # which the height map does not show (in the simulator the two goal states lie 31 mm apart)
+    np.testing.assert_allclose(ideal_result(reversed_stack)[:, :2], ideal_result(double)[:, :2], atol=1e-9)
+    assert not np.allclose(ideal_result(reversed_stack)[:, 2], ideal_result(double)[:, 2])
 
 
 def test_user_file_loads(tmp_path):
