@@ -61,10 +61,11 @@ def _bench(args) -> int:
 
 
 def _policy_flags(args) -> dict:
-    """The policy settings given on the command line; the ones left out keep PolicyConfig's defaults."""
-    names = ("extra_actions", "place_radius_px", "place_gain", "flip_average", "skip_reached_subgoals",
-             "sharpen_subgoals_m", "keep_plan", "goal_place")
-    return {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
+    """The policy settings (the eval's POLICY_FIELDS) the verb has flags for and the command line gave;
+    the ones left out keep PolicyConfig's defaults."""
+    from defnet_core.eval.runner import POLICY_FIELDS
+
+    return {name: getattr(args, name) for name in POLICY_FIELDS if getattr(args, name, None) is not None}
 
 
 def _eval(args) -> int:
@@ -81,7 +82,7 @@ def _eval(args) -> int:
     config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials,
                         model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
-                        min_action_px=args.min_action_px, figures=not args.no_figures, **methods,
+                        figures=not args.no_figures, **methods,
                         **_policy_flags(args))
     try:
         summary = run_eval(config)

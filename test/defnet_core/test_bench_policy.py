@@ -33,4 +33,3 @@ def test_the_goal_place_step_places_by_the_goal_flow():
     policy.act_from_pick = lambda *args: calls.append(args) or act_from_pick(*args)
     _step_taking_goal_place(policy, start, goal)
     assert len(calls) == 1  # the one FlowNet pass towards the goal image, as an intermediate fold left alone
-

@@ -46,12 +46,14 @@ def test_no_validation_goal_folds_an_evaluation_goals_state_or_image():
     evaluation, validation = GoalLibrary.load(), GoalLibrary.load("validation_goals.yaml")
     assert sorted(g.tier for g in validation.goals.values()) == sorted(g.tier for g in evaluation.goals.values())
     results = {name: ideal_result(goal) for name, goal in evaluation.goals.items()}
+    areas = {name: footprint(points) for name, points in results.items()}
     for name, goal in validation.goals.items():
         assert len(goal.folds) == goal.tier
-        points, area = ideal_result(goal), footprint(ideal_result(goal))
+        points = ideal_result(goal)
+        area = footprint(points)
         for other, other_points in results.items():
             distance = np.linalg.norm(points[:, :2] - other_points[:, :2], axis=1).mean()
-            iou = len(area & footprint(other_points)) / len(area | footprint(other_points))
+            iou = len(area & areas[other]) / len(area | areas[other])
             assert distance > 0.01 and iou < 0.95, f"{name} folds {other} again: {distance:.3f} apart, IoU {iou:.2f}"
 
 
@@ -64,8 +66,9 @@ def test_the_ideal_result_catches_a_reordered_goal_and_a_reversed_stack():
                                                for f in double.folds))
     # every point lands where it does in the double triangle; only the order of the layers differs,
     # which the height map does not show (in the simulator the two goal states lie 31 mm apart)
-    np.testing.assert_allclose(ideal_result(reversed_stack)[:, :2], ideal_result(double)[:, :2], atol=1e-9)
-    assert not np.allclose(ideal_result(reversed_stack)[:, 2], ideal_result(double)[:, 2])
+    reversed_points, double_points = ideal_result(reversed_stack), ideal_result(double)
+    np.testing.assert_allclose(reversed_points[:, :2], double_points[:, :2], atol=1e-9)
+    assert not np.allclose(reversed_points[:, 2], double_points[:, 2])
 
 
 def test_user_file_loads(tmp_path):
