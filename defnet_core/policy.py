@@ -362,9 +362,10 @@ class DeFNetPolicy:
         (a replan after three of four folds whose first node the towel already shows: run_iim's
         action_too_short with a corner unfolded, BENCHMARKS.md). When no sub-goal gives an action, the
         last one's (too short) is returned and the IIM stops. With ``skip_reached_subgoals`` off, the
-        first sub-goal's action, the paper's rule. With ``goal_place``, an intermediate fold that the
-        goal image shows left alone (fold_left_alone) keeps its pick and takes its place from the flow
-        towards the goal image, the plan's last sub-goal, there (act_from_pick)."""
+        first sub-goal's action, the paper's rule. With ``goal_place``, an intermediate corner fold
+        (shorter than LEFT_ALONE_MAX_FOLD_PX) that the goal image shows left alone (fold_left_alone)
+        keeps its pick and takes its place from the flow towards the goal image, the plan's last
+        sub-goal, there (act_from_pick)."""
         if len(subgoals) == 0:
             raise PolicyInputError("the plan holds no sub-goal to act towards")
         last = len(subgoals) - 1 if self.config.skip_reached_subgoals else 0
@@ -374,6 +375,7 @@ class DeFNetPolicy:
                 break
         goal = len(subgoals) - 1
         if (self.config.goal_place and not action.too_short and i < goal
+                and action.length_px < LEFT_ALONE_MAX_FOLD_PX
                 and fold_left_alone(subgoals[i], subgoals[goal], action.place_uv)):
             going_up = bool(action.place_uv[1] < action.pick_uv[1])
             towards_goal = self.act_from_pick(observation, subgoals[goal], action.pick_uv, going_up)
@@ -424,17 +426,26 @@ class DeFNetPolicy:
         return plan, (None if plan.is_empty else self.act_on_plan(observation, plan)[1])
 
 
-# fold_left_alone: the place's neighbourhood (a grasped corner's flap, ~2-3 cm) and "lowered" as
-# more than half a layer (8 mm, config/sim.yaml) below the sub-goal's own height there
+# fold_left_alone: the place's neighbourhood (a grasped corner's flap, ~2-3 cm) and "folded again"
+# as more than one layer and a half (8 mm a layer, config/sim.yaml) below the sub-goal there: a
+# flap folded again takes the layer it lies on along (no fold grasps a folded-in corner alone, the
+# generator's rule and the goal library's), two layers; a flap the goal lays a little short of the
+# node's place (the node is the training folds' average) leaves its own layer missing, one
 LEFT_ALONE_RADIUS_PX = 10.0
-LEFT_ALONE_TOLERANCE_M = 0.004
+LEFT_ALONE_TOLERANCE_M = 0.012
+# goal_place asks about corner folds onto the towel (corner to centre: 85 px on the 0.30 m towel at
+# 2.5 mm/px), not folds across it (corner to corner: 170 px), whose half-towel flap the later folds
+# take up at its edges and for which the flow towards a goal two folds away falls short (BENCHMARKS.md)
+LEFT_ALONE_MAX_FOLD_PX = 120.0  # the towel's side
 
 
 def fold_left_alone(acted, goal, place_uv) -> bool:
-    """Whether the ``goal`` image lies nowhere lower than the sub-goal ``acted`` towards within
-    LEFT_ALONE_RADIUS_PX of the fold's place: the flap this fold lays down is not folded again, so
-    where the goal image has it is where it ends. Layers stacked on it (corners meeting at the
-    centre) only raise it; a flap folded again leaves the goal lower there. The plan's sub-goals
+    """Whether the ``goal`` image lies nowhere more than LEFT_ALONE_TOLERANCE_M (a layer and a half)
+    lower than the sub-goal ``acted`` towards within LEFT_ALONE_RADIUS_PX of the fold's place: the
+    flap this fold lays down is not folded again, so where the goal image has it is where it ends.
+    Layers stacked on it (corners meeting at the centre) only raise it; a flap laid short of the
+    node's place lowers it by its own layer; a flap folded again takes the layer under it along and
+    leaves the goal two layers lower there. The plan's sub-goals
     between are not asked: each is one decode more (nearly a FlowNet pass, BENCHMARKS.md), and a
     decoded node is the blurred one.
 

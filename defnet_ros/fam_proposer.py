@@ -72,7 +72,7 @@ class FamProposer(Node):
         skip_reached = declare(self, "skip_reached_subgoals", PolicyConfig.skip_reached_subgoals,
                                "FAM: act towards the first sub-goal the towel has not reached (false: the first)")
         goal_place = declare(self, "goal_place", PolicyConfig.goal_place,
-                             "FAM: a fold the goal image shows left alone is placed by the goal's flow at its pick")
+                             "FAM: a corner fold the goal image shows left alone is placed by the goal's flow")
         min_action_px = declare(self, "min_action_px", PolicyConfig.min_action_px,
                                 "FAM: a sub-goal it moves the towel less than this for (observation px) is reached; "
                                 "iim_coordinator's min_action_px", 0.0, 1000.0)

@@ -238,16 +238,19 @@ def test_act_on_plan_acts_towards_the_first_sub_goal_not_reached(models, chain, 
         policy.act_on_plan(states[0], subgoals[:0])
 
 
-def test_a_fold_is_left_alone_when_the_goal_is_nowhere_lower_near_its_place():
+def test_a_fold_is_left_alone_unless_the_goal_lies_two_layers_lower_near_its_place():
     flap = np.zeros((40, 40), np.float32)
     flap[15:25, 15:25] = 0.016  # two layers where the fold lays its flap, around (u, v) = (20, 20)
     stacked = flap + np.where(flap > 0, 0.008, 0).astype(np.float32)  # a layer more on top: only higher
     assert fold_left_alone(flap, stacked, np.array([20.0, 20.0]))
     refolded = flap.copy()
-    refolded[22, 22] = 0.011  # 5 mm lower at 2.8 px from the place: that flap is folded again
+    refolded[22, 22] = 0.0  # both layers gone at 2.8 px from the place: that flap is folded again
     assert not fold_left_alone(flap, refolded, np.array([20.0, 20.0]))
     assert fold_left_alone(flap, refolded, np.array([35.0, 35.0]))  # 18 px away: another part of the towel
-    assert fold_left_alone(flap, flap - 0.003, np.array([20.0, 20.0]))  # within 4 mm: the same layers
+    laid_short = flap.copy()
+    laid_short[20:25, 20:25] = 0.008  # the flap's own layer missing there: laid a little short, not folded again
+    assert fold_left_alone(flap, laid_short, np.array([20.0, 20.0]))
+    assert not fold_left_alone(flap, flap - 0.013, np.array([20.0, 20.0]))  # over 12 mm lower: folded again
 
 
 def test_a_fold_left_alone_takes_its_place_from_the_goal_flow_at_its_pick(models, chain, states):
@@ -261,13 +264,28 @@ def test_a_fold_left_alone_takes_its_place_from_the_goal_flow_at_its_pick(models
     towards_goal = policy.act_from_pick(states[0], goal, action.pick_uv, going_up)
     assert index == 0 and np.array_equal(action.pick_uv, towards_subgoal.pick_uv)
     np.testing.assert_array_equal(action.place_uv, towards_goal.place_uv)
-    # a goal lower wherever there is cloth folds every flap again: the sub-goal's own action
-    refolded = np.where(one > 0, one - 0.008, 0).astype(np.float32)
+    # a goal two layers lower wherever there is cloth folds every flap again: the sub-goal's own action
+    refolded = np.where(one > 0, one - 0.016, 0).astype(np.float32)
     _, action = policy.act_on_plan(states[0], np.stack([one, refolded]))
     np.testing.assert_array_equal(action.place_uv, towards_subgoal.place_uv)
     # the goal itself (the plan's last sub-goal) and the rule off: the FAM's action towards it
     _, action = make_policy(models, chain, min_action_px=0.0, goal_place=False).act_on_plan(states[0], np.stack([one, goal]))
     np.testing.assert_array_equal(action.place_uv, towards_subgoal.place_uv)
+
+
+def test_a_fold_across_the_towel_keeps_the_sub_goals_place(models, chain, states):
+    policy = make_policy(models, chain, min_action_px=0.0)
+    one, two = states[1].height, states[2].height
+    goal = np.maximum(one, two)  # left alone at any place
+    lengths = {"heights": {"one": one}, "one": 130.0}  # 130 px from (50, 60) to the right: over the towel side
+    policy.act = fam_of_lengths(policy, lengths)
+    _, action = policy.act_on_plan(states[0], np.stack([one, goal]))
+    np.testing.assert_array_equal(action.place_uv, [180.0, 60.0])
+    lengths["one"] = 100.0  # a corner fold onto the towel: the goal's flow places it
+    _, action = policy.act_on_plan(states[0], np.stack([one, goal]))
+    towards_goal = policy.act_from_pick(states[0], goal, np.array([50.0, 60.0]), going_up=False)
+    np.testing.assert_array_equal(action.place_uv, towards_goal.place_uv)
+    assert not np.array_equal(towards_goal.place_uv, [150.0, 60.0])
 
 
 def test_iim_goes_on_past_a_reached_sub_goal_and_stops_when_the_fam_sees_none(models, chain, states):
