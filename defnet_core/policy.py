@@ -445,9 +445,8 @@ def fold_left_alone(acted, goal, place_uv) -> bool:
     flap this fold lays down is not folded again, so where the goal image has it is where it ends.
     Layers stacked on it (corners meeting at the centre) only raise it; a flap laid short of the
     node's place lowers it by its own layer; a flap folded again takes the layer under it along and
-    leaves the goal two layers lower there. The plan's sub-goals
-    between are not asked: each is one decode more (nearly a FlowNet pass, BENCHMARKS.md), and a
-    decoded node is the blurred one.
+    leaves the goal two layers lower there. The plan's sub-goals between are not asked: each is one
+    decode more (nearly a FlowNet pass, BENCHMARKS.md), and a decoded node is the blurred one.
 
     A fold towards a decoded one-corner node runs some 20 px further along the fold than FFN's
     towards the goal image (BENCHMARKS.md, "The IIM's stops", fifth look), and the goal image is
