@@ -26,14 +26,20 @@ test: $(STAMP)
 install: $(STAMP)
 
 # Retrain the shipped default model from scratch (models/default/README.md): the same 108 seeded
-# shards of episodes, every part with config/train.yaml, the held-out figures. Hours on 2 CPU cores.
-MODEL_DATA ?= data/sim_v2
-MODEL_OUT  ?= out/default-model
+# shards of episodes from both generators, every part with config/train.yaml on the first, then the
+# roadmap rebuilt on the second (keep_folds_visible: config/generation_sim_v5.yaml), the held-out
+# figures on the second's validation episodes (the same episodes as the first's). Hours on 2 CPU cores.
+MODEL_DATA   ?= data/sim_v2
+ROADMAP_DATA ?= data/sim_v5
+MODEL_OUT    ?= out/default-model
 default-model: $(STAMP)
 	$(VENV)/bin/defnet generate --out $(MODEL_DATA) --shards 108 --episodes-per-shard 8 --workers 2 --seed 0
+	$(VENV)/bin/defnet generate --out $(ROADMAP_DATA) --shards 108 --episodes-per-shard 8 --workers 2 --seed 0 \
+		--config config/generation_sim_v5.yaml
 	rm -rf $(MODEL_OUT)
 	$(VENV)/bin/defnet train all --data $(MODEL_DATA) --out $(MODEL_OUT)
-	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(MODEL_DATA) --json > $(MODEL_OUT)/quality.json
+	$(VENV)/bin/defnet build-lsr --data $(ROADMAP_DATA) --model $(MODEL_OUT)
+	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(ROADMAP_DATA) --json > $(MODEL_OUT)/quality.json
 	rm -f $(MODEL_OUT)/*_last.pt
 	cp -r $(MODEL_OUT)/. models/default/
 	@echo "models/default now holds the retrained parts; its README.md (model card) and eval/ still describe the previous model: update them (defnet eval, RESULTS.md)"

@@ -315,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     quality = verbs.add_parser("quality", help="held-out figures of a model folder on its validation split")
     quality.add_argument("--model", required=True, help="model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz)")
-    quality.add_argument("--data", required=True, help="the folder of shards the model was trained on")
+    quality.add_argument("--data", required=True, help="shards to measure on: the episodes the model's split holds out")
     quality.add_argument("--json", action="store_true", help="one JSON object on stdout")
     quality.add_argument("--batch-size", type=int, default=32)
     quality.add_argument("--device", default="cpu")

@@ -85,9 +85,9 @@ apm:
   validation: {loss: 0.0020925060380250216, pick_error_px: 8.352780562180738, place_error_px: 6.771446007948655}
 lsr:
   file: lsr.npz
-  command: defnet build-lsr --data /work/data/sim_v2 --model /work/data/model_v4
-  built_utc: '2026-12-14T11:08:40+00:00'
-  data: {folder: /work/data/sim_v2, fingerprint: 'sha256:08859693e7be9dfc+vae-sha256:1e3ea7768e39a74b', transitions: 3492,
+  command: defnet build-lsr --data /work/data/sim_v5 --model /work/scratch/s25/c1
+  built_utc: '2026-12-21T15:48:36+00:00'
+  data: {folder: /work/data/sim_v5, fingerprint: 'sha256:67568c1a99a9137c+vae-sha256:1e3ea7768e39a74b', transitions: 3492,
     action_pairs: 1744}
   config:
     roadmap:
@@ -100,12 +100,12 @@ lsr:
       tau_candidates: 48
     batch_size: 64
     device: cpu
-  tau: 0.862731991203399
-  nodes: 388
-  edges: 474
+  tau: 0.6123242486528732
+  nodes: 521
+  edges: 631
   components: 1
-  val_plan_length_right: 0.8846153846153846
-  wall_time_s: 11.36
+  val_plan_length_right: 0.8990384615384616
+  wall_time_s: 27.67
 flownet:
   file: flownet.pt
   command: defnet train flownet --data /work/data/sim_v2 --out /work/data/model_v16 --config /work/data/flownet_p25.yaml
