@@ -32,12 +32,13 @@ install: $(STAMP)
 MODEL_DATA   ?= data/sim_v2
 ROADMAP_DATA ?= data/sim_v5
 MODEL_OUT    ?= out/default-model
+GENERATE     := $(VENV)/bin/defnet generate --shards 108 --episodes-per-shard 8 --workers 2 --seed 0
 default-model: $(STAMP)
-	$(VENV)/bin/defnet generate --out $(MODEL_DATA) --shards 108 --episodes-per-shard 8 --workers 2 --seed 0
-	$(VENV)/bin/defnet generate --out $(ROADMAP_DATA) --shards 108 --episodes-per-shard 8 --workers 2 --seed 0 \
-		--config config/generation_sim_v5.yaml
+	$(GENERATE) --out $(MODEL_DATA)
+	$(GENERATE) --out $(ROADMAP_DATA) --config config/generation_sim_v5.yaml
 	rm -rf $(MODEL_OUT)
-	$(VENV)/bin/defnet train all --data $(MODEL_DATA) --out $(MODEL_OUT)
+	for part in vae flownet picknet apm; do \
+		$(VENV)/bin/defnet train $$part --data $(MODEL_DATA) --out $(MODEL_OUT) || exit 1; done
 	$(VENV)/bin/defnet build-lsr --data $(ROADMAP_DATA) --model $(MODEL_OUT)
 	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(ROADMAP_DATA) --json > $(MODEL_OUT)/quality.json
 	rm -f $(MODEL_OUT)/*_last.pt
