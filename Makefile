@@ -27,7 +27,7 @@ install: $(STAMP)
 
 # Retrain the shipped default model from scratch (models/default/README.md): the same 108 seeded
 # shards of episodes from both generators, every part with config/train.yaml on the first, then the
-# roadmap rebuilt on the second (keep_folds_visible: config/generation_sim_v5.yaml), the held-out
+# roadmap built on the second (keep_folds_visible: config/generation_sim_v5.yaml), the held-out
 # figures on the second's validation episodes (the same episodes as the first's). Hours on 2 CPU cores.
 MODEL_DATA   ?= data/sim_v2
 ROADMAP_DATA ?= data/sim_v5
