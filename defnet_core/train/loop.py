@@ -9,6 +9,9 @@ the VAE's adaptive margin); :func:`fit` does the rest:
 - every epoch writes ``<part>_last.pt`` (weights, optimiser, epoch, history, RNG and the part's
   state) and the loss curves; ``resume=True`` continues from it, refusing a changed config or data;
 - a NaN or infinite loss stops training naming the step and the batch (models.check_finite_loss);
+- the record names the host it ran on (:func:`host_record`): the same command, seed and data give
+  the same weights to the bit on one CPU with one thread count, and other weights on another CPU or
+  with another thread count (BENCHMARKS.md, "What a retrain of the FlowNet gives");
 - multi-GPU: started by ``torchrun``, each process sees WORLD_SIZE / RANK / LOCAL_RANK, joins the
   process group, wraps the model in DistributedDataParallel and reads its share of the data through
   a DistributedSampler; the validation sums are all-reduced, and only rank 0 writes files.
@@ -20,6 +23,7 @@ import csv
 import io
 import math
 import os
+import platform
 import time
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -43,6 +47,18 @@ from defnet_core.train.model_dir import (TrainingError, check_split, curve_paths
 # Fields that may change between a run and its resumption: how long and where, not what is learnt
 # (more epochs stretch a decaying learning rate to the new last epoch).
 RESUMABLE_FIELDS = ("epochs", "device", "workers")
+
+
+def host_record() -> dict:
+    """What the weights of a seeded run also depend on: the CPU model (its floating-point kernels),
+    torch's intra-op thread count (how sums are split) and the torch version."""
+    cpu = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            cpu = next((line.split(":", 1)[1].strip() for line in f if line.startswith("model name")), cpu)
+    except OSError:  # not Linux
+        pass
+    return {"cpu": cpu, "threads": torch.get_num_threads(), "torch": str(torch.__version__)}
 
 
 # --- devices and processes ------------------------------------------------------------------------
@@ -371,6 +387,7 @@ def fit(part: Part, data_dir, model_dir, split: SplitConfig, resume: bool = Fals
         "wall_time_per_epoch_s": round(state.wall_time_s / state.epoch, 3),
         "device": str(device),
         "processes": processes.world_size,
+        "host": host_record(),
         "validation": {key.removeprefix("val_"): value for key, value in best.items() if key.startswith("val_")},
     }
     if processes.is_main:

@@ -48,6 +48,8 @@ def test_train_all_writes_a_complete_model_folder(trained_folder, tiny_data):
         assert record["data"]["train_episodes"] + record["data"]["val_episodes"] == 6
         assert record["wall_time_s"] >= 0 and np.isfinite(record["validation"]["loss"])
         assert record["config"]["epochs"] == 2
+        assert record["host"]["threads"] == torch.get_num_threads() and record["host"]["torch"] == torch.__version__
+        assert record["host"]["cpu"]
     # action pairs only for the FAM and the APM, all pairs for the VAE: 13 of the 26 are action pairs
     assert model_card["vae"]["data"]["train_samples"] + model_card["vae"]["data"]["val_samples"] == 26
     for part in ("flownet", "picknet", "apm"):
@@ -129,6 +131,16 @@ def test_resume_continues_from_the_last_epoch(tiny_data, tiny_config, tmp_path):
     for name in a:
         assert torch.allclose(a[name].float(), b[name].float(), atol=1e-6), name
     assert float(curve_rows(straight, "vae")[2]["val_loss"]) == pytest.approx(float(rows[2]["val_loss"]))
+
+
+def test_a_seeded_run_repeats_its_weights_to_the_bit_on_one_host(tiny_data, tiny_config, tmp_path):
+    # what the record's "host" is there for: another CPU or thread count need not repeat them
+    for name in ("first", "second"):
+        record = train_part("vae", tiny_data, tmp_path / name, tiny_config, {"epochs": 1}, progress=False)
+        assert record["host"]["threads"] == torch.get_num_threads()
+    a = load_checkpoint(tmp_path / "first" / "vae.pt", "vae").state_dict
+    b = load_checkpoint(tmp_path / "second" / "vae.pt", "vae").state_dict
+    assert a.keys() == b.keys() and all(torch.equal(a[name], b[name]) for name in a)
 
 
 def test_resume_refuses_a_changed_config(scratch_folder, tiny_data, tiny_config):
