@@ -10,8 +10,8 @@ the VAE's adaptive margin); :func:`fit` does the rest:
   state) and the loss curves; ``resume=True`` continues from it, refusing a changed config or data;
 - a NaN or infinite loss stops training naming the step and the batch (models.check_finite_loss);
 - the record names the host it ran on (:func:`host_record`): the same command, seed and data give
-  the same weights to the bit on one CPU with one thread count, and other weights on another CPU or
-  with another thread count (BENCHMARKS.md, "What a retrain of the FlowNet gives");
+  the same weights to the bit on one CPU with one thread count, other weights with another thread
+  count, and perhaps on another CPU (BENCHMARKS.md, "What a retrain of the FlowNet gives");
 - multi-GPU: started by ``torchrun``, each process sees WORLD_SIZE / RANK / LOCAL_RANK, joins the
   process group, wraps the model in DistributedDataParallel and reads its share of the data through
   a DistributedSampler; the validation sums are all-reduced, and only rank 0 writes files.
