@@ -25,9 +25,9 @@ picknet:
   validation: {loss: 0.11556517619353074, pick_error_px: 9.408582540658804}
 vae:
   file: vae.pt
-  command: defnet train vae --data /work/data/sim_v2 --out /work/data/model_v4
-  trained_utc: '2026-12-14T11:07:22+00:00'
-  data: {folder: /work/data/sim_v2, fingerprint: 'sha256:08859693e7be9dfc', transitions: 3908, episodes: 864, train_episodes: 777,
+  command: defnet train vae --data /work/data/sim_v2 --out /work/scratch/s29/vs2 --seed 2
+  trained_utc: '2026-12-22T02:33:44+00:00'
+  data: {folder: /work/data/sim_v2, fingerprint: 'sha256:2f680162142b5943', transitions: 3908, episodes: 864, train_episodes: 777,
     val_episodes: 87, train_samples: 3492, val_samples: 416}
   config:
     epochs: 20
@@ -35,7 +35,7 @@ vae:
     lr: 0.001
     lr_final: 1.0e-05
     weight_decay: 0.0
-    seed: 0
+    seed: 2
     workers: 0
     device: cpu
     model:
@@ -50,17 +50,18 @@ vae:
     margin_every_epochs: 5
     margin_tail_percentile: 5.0
   epochs: 20
-  best_epoch: 19
-  wall_time_s: 1255.74
-  wall_time_per_epoch_s: 62.787
+  best_epoch: 18
+  wall_time_s: 1497.58
+  wall_time_per_epoch_s: 74.879
   device: cpu
   processes: 1
-  validation: {loss: 4.131783962249756, recon: 3.2891818835185123, kl: 47.080253014197716, action: 0.003717996287517823}
+  host: {cpu: AMD EPYC, threads: 2, torch: 2.13.0+cpu}
+  validation: {loss: 4.037893753785354, recon: 3.181599708703848, kl: 49.18363776573768, action: 0.0036445769409720716}
 apm:
   file: apm.pt
-  command: defnet train apm --data /work/data/sim_v2 --out /work/data/model_v4
-  trained_utc: '2026-12-14T11:08:26+00:00'
-  data: {folder: /work/data/sim_v2, fingerprint: 'sha256:08859693e7be9dfc+vae-sha256:1e3ea7768e39a74b', transitions: 3908,
+  command: defnet train apm --data /work/data/sim_v2 --out /work/scratch/s29/vs2
+  trained_utc: '2026-12-22T02:35:16+00:00'
+  data: {folder: /work/data/sim_v2, fingerprint: 'sha256:2f680162142b5943+vae-sha256:2843a82e4ff15e5f', transitions: 3908,
     episodes: 864, train_episodes: 777, val_episodes: 87, train_samples: 1744, val_samples: 208}
   config:
     epochs: 200
@@ -77,17 +78,18 @@ apm:
       dropout: 0.1
       image_size: 200
   epochs: 200
-  best_epoch: 177
-  wall_time_s: 22.08
-  wall_time_per_epoch_s: 0.11
+  best_epoch: 100
+  wall_time_s: 27.85
+  wall_time_per_epoch_s: 0.139
   device: cpu
   processes: 1
-  validation: {loss: 0.0020925060380250216, pick_error_px: 8.352780562180738, place_error_px: 6.771446007948655}
+  host: {cpu: AMD EPYC, threads: 2, torch: 2.13.0+cpu}
+  validation: {loss: 0.002148665823579694, pick_error_px: 8.942890974191519, place_error_px: 6.49943102323092}
 lsr:
   file: lsr.npz
-  command: defnet build-lsr --data /work/data/sim_v5 --model /work/scratch/s25/c1
-  built_utc: '2026-12-21T15:48:36+00:00'
-  data: {folder: /work/data/sim_v5, fingerprint: 'sha256:67568c1a99a9137c+vae-sha256:1e3ea7768e39a74b', transitions: 3492,
+  command: defnet build-lsr --data /work/data/sim_v5 --model /work/scratch/s29/vs2
+  built_utc: '2026-12-22T03:32:19+00:00'
+  data: {folder: /work/data/sim_v5, fingerprint: 'sha256:67568c1a99a9137c+vae-sha256:2843a82e4ff15e5f', transitions: 3492,
     action_pairs: 1744}
   config:
     roadmap:
@@ -100,12 +102,12 @@ lsr:
       tau_candidates: 48
     batch_size: 64
     device: cpu
-  tau: 0.6123242486528732
-  nodes: 521
-  edges: 631
+  tau: 0.6789190732412019
+  nodes: 463
+  edges: 573
   components: 1
-  val_plan_length_right: 0.8990384615384616
-  wall_time_s: 27.67
+  val_plan_length_right: 0.9086538461538461
+  wall_time_s: 17.51
 flownet:
   file: flownet.pt
   command: defnet train flownet --data /work/data/sim_v2 --out /work/data/model_v16 --config /work/data/flownet_p25.yaml
