@@ -79,7 +79,7 @@ def _eval(args) -> int:
 
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     methods = {} if args.methods is None else {"methods": tuple(m.strip() for m in args.methods.split(",") if m.strip())}
-    config = EvalConfig(out_dir=args.out, goals_path=args.goals, trials=args.trials,
+    config = EvalConfig(out_dir=args.out, goals_path=args.goals, protocol=args.protocol, trials=args.trials,
                         model_dir=args.model or str(default_model_dir()),
                         workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
                         figures=not args.no_figures, **methods,
@@ -252,6 +252,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--methods", default=None,
                           help="comma-separated methods of defnet, defnet_no_iim, ffn_no_subgoals, lsr_apm, oracle, "
                                "random (default: all)")
+    evaluate.add_argument("--protocol", choices=("same_start", "fixed_goal"), default="same_start",
+                          help="same_start (default, the paper's): each trial's goal is the oracle's fold of that "
+                               "trial's own start; fixed_goal: one goal image per goal, made on the nominal towel")
     evaluate.add_argument("--trials", type=int, default=10, help="trials per (method, goal) (default 10)")
     evaluate.add_argument("--out", default="out/eval", help="results folder; a rerun resumes (default: out/eval)")
     evaluate.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")

@@ -2,7 +2,7 @@
 
 Per goal, one row per method (its first finished trial): the start, the sub-goals of the method's
 first plan (the decoded roadmap nodes and the goal, for the planning methods), the final state and
-the goal, all height maps on one colour scale.
+that trial's goal, all height maps on one colour scale.
 """
 
 from __future__ import annotations
@@ -37,18 +37,20 @@ def _first_finished(out_dir: Path, records: list[dict], method: str):
 
 
 def draw_goal_figure(out_dir, goal, records: list[dict], goal_observation) -> Path:
+    """``goal_observation(trial)``: the goal's observation in that trial (None: none was made)."""
     plt = _pyplot()
     out_dir = Path(out_dir)
     rows = [(m, *_first_finished(out_dir, records, m)) for m in methods_in(records)]
     rows = [row for row in rows if row[1] is not None] or [(None, None, None)]
     n_sub = max([len(images["subgoals"]) for _, _, images in rows if images is not None] + [0])
     columns = ["start", *[f"sub-goal {i + 1}" for i in range(n_sub)], "final", "goal"]
-    vmax = max(0.02, float(goal_observation.height.max()))
+    goals = [goal_observation(record["trial"] if record is not None else 0) for _, record, _ in rows]
+    vmax = max([0.02] + [float(g.height.max()) for g in goals if g is not None])
     fig, axes = plt.subplots(len(rows), len(columns), figsize=(1.9 * len(columns), 2.0 * len(rows)), squeeze=False)
-    for r, (method, record, images) in enumerate(rows):
+    for r, ((method, record, images), goal_obs) in enumerate(zip(rows, goals)):
         pictures = ([images["start"], *images["subgoals"], *[None] * (n_sub - len(images["subgoals"])), images["final"]]
                     if images is not None else [None] * (n_sub + 2))
-        pictures.append(goal_observation.height)
+        pictures.append(None if goal_obs is None else goal_obs.height)
         for c, (title, picture) in enumerate(zip(columns, pictures)):
             ax = axes[r, c]
             ax.set_xticks([])

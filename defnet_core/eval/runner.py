@@ -1,12 +1,20 @@
 """`defnet eval`: every (method, goal, trial) on the simulated cell, resumable, in worker processes.
 
-Paper, "Simulation experiments": all methods fold identical goals from the same initial state,
-ten times. Here:
-- goals are fixed: each goal's state is made once by the oracle folder on the nominal towel
-  (sim_bridge.oracle.make_goal_state) and cached in ``OUT/goals/<goal>.npz``;
-- trial t has one seed (from ``seed`` and t) that randomises the towel's start pose, its physics and
-  the sensor noise (SimCell.reset), the same for every method and goal, so methods start alike;
-  the seed also drives the path draws among shortest paths and the random baseline;
+Paper, "Simulation experiments": all methods fold identical goals "from the same initial fabric
+state", ten times. Here trial t has one seed (from ``seed`` and t) that randomises the towel's start
+pose, its physics and the sensor noise (SimCell.reset), the same for every method and goal, so the
+methods start alike; the seed also drives the path draws among shortest paths and the random
+baseline. Two protocols say where the goal comes from:
+- ``same_start`` (the paper's, the default): trial t's goal state is the oracle's fold of the goal
+  from that trial's own start (the same reset: pose, towel, physics and noise draw), and the methods
+  get that state's observation as their goal image, then start again from the same reset. The
+  oracle's own row then measures the simulator's repeatability: one reset folded twice by the same
+  actions (0 mm when the simulation is deterministic, as MuJoCo's is on one machine);
+- ``fixed_goal``: each goal's state is made once by the oracle on the nominal towel
+  (sim_bridge.oracle.make_goal_state), a goal image taken at another placement of the towel than
+  every trial's start; the error then includes that offset (the oracle's row shows how much);
+- goal states are cached in ``OUT/goals/`` (``<goal>.npz`` fixed, ``<goal>__t<trial>.npz`` same
+  start) and made in the worker processes too;
 - each finished episode is written as ``OUT/episodes/<method>__<goal>__t<trial>.json`` (+ ``.npz``
   with the images the figures show); a rerun skips those, so an interrupted run resumes. A run's
   settings (``OUT/run.json``) must match on resume: results of two settings never mix;
@@ -36,6 +44,7 @@ from defnet_core.policy import PolicyConfig
 
 log = logging.getLogger(__name__)
 RUN_FORMAT = 1
+PROTOCOLS = ("same_start", "fixed_goal")
 
 
 class EvalError(ConfigError):
@@ -52,6 +61,7 @@ class EvalConfig:
     out_dir: str
     goals_path: str = "goals.yaml"
     methods: tuple[str, ...] = tuple(METHODS)
+    protocol: str = "same_start"  # PROTOCOLS: where each trial's goal state comes from (module docstring)
     trials: int = 10
     model_dir: str = "models/default"  # the CLI passes config.default_model_dir()
     workers: int = 1
@@ -71,6 +81,7 @@ class EvalConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "methods", tuple(check_methods(self.methods)))
+        require(self.protocol in PROTOCOLS, f"protocol must be one of {', '.join(PROTOCOLS)}, got {self.protocol!r}")
         require(isinstance(self.trials, int) and self.trials >= 1, f"trials must be an int >= 1, got {self.trials!r}")
         require(isinstance(self.workers, int) and self.workers >= 1, f"workers must be an int >= 1, got {self.workers!r}")
         require(self.grid is None or (isinstance(self.grid, int) and 3 <= self.grid <= 64),
@@ -129,56 +140,65 @@ def _goal_definition(goal) -> str:
     return json.dumps(dataclasses.asdict(goal), sort_keys=True)
 
 
-def goal_state_path(out_dir: Path, name: str) -> Path:
-    return Path(out_dir) / "goals" / f"{name}.npz"
+def goal_state_trial(config: EvalConfig, trial: int) -> int | None:
+    """The trial whose goal state trial ``trial`` uses: its own (same_start), or None (fixed_goal: one
+    state per goal, made on the nominal towel)."""
+    return trial if config.protocol == "same_start" else None
 
 
-def make_goal_states(config: EvalConfig, goals) -> dict[str, str]:
-    """Make (or reuse) every goal's state; {goal name: failure reason} for the goals without a usable
-    one (the folds failed, or the goal image fails the policy's goal checks: then no method runs on
-    it, so every method is judged on the same goals)."""
-    from defnet_core.perception import KinectConfig
+def goal_state_path(out_dir: Path, name: str, trial: int | None = None) -> Path:
+    return Path(out_dir) / "goals" / (f"{name}.npz" if trial is None else f"{name}__t{trial:03d}.npz")
+
+
+def goal_state_job(job: tuple[str, int | None]) -> tuple[str, int | None, str | None]:
+    """Make (or reuse) one goal state in this worker: (goal, trial, failure reason or None). A goal
+    without a usable state (its folds failed, or its image fails the policy's goal checks) runs no
+    method on that trial, so every method is judged on the same goals."""
     from defnet_core.policy import PolicyInputError, check_goal_image
-    from defnet_core.workspace import WorkspaceConfig
-    from sim_bridge.oracle import make_goal_state, sim_config_for
+    from sim_bridge.oracle import execute_goal, make_goal_state, sim_config_for
 
-    sim_config = sim_config_for(config.grid)
-    image_size, threshold = WorkspaceConfig.load().image_size_px, KinectConfig.load().mask_threshold_m
-    failures = {}
-    for goal in goals:
-        path = goal_state_path(config.out_dir, goal.name)
-        if path.is_file():
-            with np.load(path, allow_pickle=False) as data:
-                if str(data["definition"]) != _goal_definition(goal):
-                    raise EvalError(f"{path}: goal {goal.name!r} was made from another definition than the goal "
-                                    f"file's now; use a new --out folder")
-        else:
-            try:
-                state = make_goal_state(goal, sim_config)
-            except Exception as exc:  # a user's goal may fold off the towel: its episodes fail, the rest go on
-                failures[goal.name] = f"goal state could not be made: {type(exc).__name__}: {exc}"
-                continue
-            _write_goal_state(path, goal, state)
+    goal_name, trial = job
+    config: EvalConfig = _WORKER["config"]
+    goal = _WORKER["library"].get(goal_name)
+    path = goal_state_path(config.out_dir, goal_name, trial)
+    seed = None if trial is None else trial_seed(config.seed, trial)
+    if path.is_file():
+        with np.load(path, allow_pickle=False) as data:
+            stored_seed = int(data["seed"]) if "seed" in data.files else None
+            if str(data["definition"]) != _goal_definition(goal) or stored_seed != (-1 if seed is None else seed):
+                raise EvalError(f"{path}: goal {goal_name!r} was made from another definition or trial seed than "
+                                f"this run's; use a new --out folder")
+    else:
         try:
-            check_goal_image(load_goal_state(config.out_dir, goal.name)[1], image_size, threshold)
-        except PolicyInputError as exc:
-            failures[goal.name] = f"goal state unusable: {exc}"
-    return failures
+            if trial is None:
+                state = make_goal_state(goal, sim_config_for(config.grid))
+            else:
+                _WORKER["cell"].reset(seed)
+                state = execute_goal(_WORKER["cell"], goal).final
+        except Exception as exc:  # a user's goal may fold off the towel: its episodes fail, the rest go on
+            return goal_name, trial, f"goal state could not be made: {type(exc).__name__}: {exc}"
+        _write_goal_state(path, goal, state, seed)
+    try:
+        policy_image_size, threshold = _WORKER["goal_check"]
+        check_goal_image(load_goal_state(config.out_dir, goal_name, trial)[1], policy_image_size, threshold)
+    except PolicyInputError as exc:
+        return goal_name, trial, f"goal state unusable: {exc}"
+    return goal_name, trial, None
 
 
-def _write_goal_state(path: Path, goal, state) -> None:
+def _write_goal_state(path: Path, goal, state, seed: int | None) -> None:
     obs = state.observation
 
     def write(temp: str) -> None:
         with open(temp, "wb") as f:
             np.savez_compressed(f, particles=state.particles, height=obs.height, mask=obs.mask, observed=obs.observed,
-                                definition=np.array(_goal_definition(goal)))
+                                definition=np.array(_goal_definition(goal)), seed=np.array(-1 if seed is None else seed))
 
     atomic_write(path, write)
 
 
-def load_goal_state(out_dir: Path, name: str) -> tuple[np.ndarray, HeightMapObservation]:
-    with np.load(goal_state_path(out_dir, name), allow_pickle=False) as data:
+def load_goal_state(out_dir: Path, name: str, trial: int | None = None) -> tuple[np.ndarray, HeightMapObservation]:
+    with np.load(goal_state_path(out_dir, name, trial), allow_pickle=False) as data:
         return data["particles"], HeightMapObservation(height=data["height"], mask=data["mask"], observed=data["observed"])
 
 
@@ -190,7 +210,9 @@ def _init_worker(config: EvalConfig) -> None:
     """Per process: one simulated cell, the policy (when a learned method runs), the goal library."""
     import torch
 
+    from defnet_core.perception import KinectConfig
     from defnet_core.policy import DeFNetPolicy
+    from defnet_core.workspace import WorkspaceConfig
     from sim_bridge.cell import SimCell
     from sim_bridge.goals import GoalLibrary
     from sim_bridge.oracle import sim_config_for
@@ -203,6 +225,7 @@ def _init_worker(config: EvalConfig) -> None:
     _WORKER["policy"] = (DeFNetPolicy.load(config.model_dir, config.policy_config())
                          if NEEDS_MODEL & set(config.methods) else None)
     _WORKER["goal_states"] = {}
+    _WORKER["goal_check"] = (WorkspaceConfig.load().image_size_px, KinectConfig.load().mask_threshold_m)
 
 
 def _action_record(action) -> dict:
@@ -219,7 +242,8 @@ def run_episode(job: tuple[str, str, int, str | None]) -> dict:
     config: EvalConfig = _WORKER["config"]
     goal = _WORKER["library"].get(goal_name)
     seed = trial_seed(config.seed, trial)
-    record = {"method": method, "goal": goal_name, "tier": goal.tier, "trial": trial, "seed": seed,
+    record = {"method": method, "goal": goal_name, "tier": goal.tier, "family": getattr(goal, "family", None),
+              "trial": trial, "seed": seed,
               "status": "failed", "failure": goal_failure, "stop_reason": None, "stop_detail": None,
               "n_actions": None, "error_mm": None, "iou": None, "wall_s": None, "actions": [],
               "n_shortest_paths": [], "plan_steps": [], "plans_kept": [], "start_nodes": [],
@@ -228,9 +252,12 @@ def run_episode(job: tuple[str, str, int, str | None]) -> dict:
     if goal_failure is None:
         start = time.perf_counter()
         try:
-            if goal_name not in _WORKER["goal_states"]:
-                _WORKER["goal_states"][goal_name] = load_goal_state(config.out_dir, goal_name)
-            goal_particles, goal_observation = _WORKER["goal_states"][goal_name]
+            key = (goal_name, goal_state_trial(config, trial))
+            if key not in _WORKER["goal_states"]:
+                if config.protocol == "same_start":  # one trial's goal: used by its methods only
+                    _WORKER["goal_states"].clear()
+                _WORKER["goal_states"][key] = load_goal_state(config.out_dir, *key)
+            goal_particles, goal_observation = _WORKER["goal_states"][key]
             cell = _WORKER["cell"]
             cell.reset(seed)
             episode = run_method(method, SimEnv(cell), Task(goal, goal_observation, config.steps_for(goal.tier), seed),
@@ -294,7 +321,8 @@ def _model_fingerprint(model_dir) -> str:
 def _check_run_settings(config: EvalConfig) -> None:
     from sim_bridge.oracle import sim_config_for
 
-    settings = {"format": RUN_FORMAT, "seed": config.seed, "max_steps": config.max_steps, **config.policy_settings(),
+    settings = {"format": RUN_FORMAT, "protocol": config.protocol, "seed": config.seed, "max_steps": config.max_steps,
+                **config.policy_settings(),
                 "sim": dataclasses.asdict(sim_config_for(config.grid)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"
@@ -309,21 +337,27 @@ def _check_run_settings(config: EvalConfig) -> None:
     atomic_write(path, lambda temp: Path(temp).write_text(json.dumps(settings, indent=1)))
 
 
-def jobs_to_run(config: EvalConfig, goals, goal_failures: dict[str, str]) -> list[tuple]:
-    """The (method, goal, trial, goal failure) without a record yet."""
+def jobs_to_run(config: EvalConfig, goals) -> list[tuple[str, str, int]]:
+    """The (method, goal, trial) without a record yet."""
     done = {p.stem for p in (Path(config.out_dir) / "episodes").glob("*.json")}
-    return [(method, goal.name, trial, goal_failures.get(goal.name))
+    return [(method, goal.name, trial)
             for trial in range(config.trials) for goal in goals for method in config.methods
             if episode_name(method, goal.name, trial) not in done]
 
 
-def write_outputs(out_dir: Path, records: list[dict], goals, figures: bool = True) -> list[Path]:
+def goal_jobs_for(config: EvalConfig, jobs) -> list[tuple[str, int | None]]:
+    """The goal states the episodes ``jobs`` need, in their order."""
+    return list(dict.fromkeys((goal, goal_state_trial(config, trial)) for _, goal, trial in jobs))
+
+
+def write_outputs(out_dir: Path, records: list[dict], goals, figures: bool = True, protocol: str = "same_start"
+                  ) -> list[Path]:
     """tables.md, tables.csv, episodes.csv and (``figures``) one figure per goal and the Table 1 chart."""
     from defnet_core.eval import tables
 
     out_dir = Path(out_dir)
     outputs = []
-    for name, text in (("tables.md", tables.render_markdown(records)), ("tables.csv", tables.render_csv(records)),
+    for name, text in (("tables.md", tables.render_markdown(records, protocol)), ("tables.csv", tables.render_csv(records)),
                        ("episodes.csv", tables.episodes_csv(records))):
         outputs.append(atomic_write(out_dir / name, lambda temp, text=text: Path(temp).write_text(text)))
     if figures:
@@ -331,8 +365,13 @@ def write_outputs(out_dir: Path, records: list[dict], goals, figures: bool = Tru
 
         for goal in goals:
             mine = [r for r in records if r["goal"] == goal.name]
-            if mine and goal_state_path(out_dir, goal.name).is_file():
-                outputs.append(draw_goal_figure(out_dir, goal, mine, load_goal_state(out_dir, goal.name)[1]))
+            if mine:
+                def goal_observation(trial, goal=goal):
+                    path = goal_state_path(out_dir, goal.name, trial if protocol == "same_start" else None)
+                    return load_goal_state(out_dir, goal.name, trial if protocol == "same_start" else None)[1] \
+                        if path.is_file() else None
+
+                outputs.append(draw_goal_figure(out_dir, goal, mine, goal_observation))
         if any(r["status"] == "ok" for r in records):
             outputs.append(draw_table1_chart(out_dir / "figures" / "table1.png", records))
     return outputs
@@ -358,15 +397,20 @@ def run_eval(config: EvalConfig, progress: bool = True) -> EvalSummary:
     out = Path(config.out_dir)
     (out / "episodes").mkdir(parents=True, exist_ok=True)
     _check_run_settings(config)
-    goal_failures = make_goal_states(config, goals)
-    jobs = jobs_to_run(config, goals, goal_failures)
+    jobs = jobs_to_run(config, goals)
+    goal_jobs = goal_jobs_for(config, jobs)
     total = len(goals) * len(config.methods) * config.trials
-    with tqdm(total=len(jobs), unit="episode", desc="defnet eval", disable=not progress) as bar:
+    with tqdm(total=len(goal_jobs) + len(jobs), unit="job", desc="defnet eval", disable=not progress) as bar:
         if config.workers == 1 or len(jobs) <= 1:
             if jobs:
                 _init_worker(config)
+            failures = {}
+            for job in goal_jobs:
+                goal, trial, failure = goal_state_job(job)
+                failures[goal, trial] = failure
+                bar.update()
             for job in jobs:
-                run_episode(job)
+                run_episode((*job, failures[job[1], goal_state_trial(config, job[2])]))
                 bar.update()
             if jobs:
                 _WORKER.pop("cell").close()
@@ -374,10 +418,15 @@ def run_eval(config: EvalConfig, progress: bool = True) -> EvalSummary:
         else:
             context = multiprocessing.get_context("spawn")
             with context.Pool(min(config.workers, len(jobs)), initializer=_init_worker, initargs=(config,)) as pool:
-                for _ in pool.imap_unordered(run_episode, jobs):
+                failures = {}
+                for goal, trial, failure in pool.imap_unordered(goal_state_job, goal_jobs):
+                    failures[goal, trial] = failure
+                    bar.update()
+                episode_jobs = [(*job, failures[job[1], goal_state_trial(config, job[2])]) for job in jobs]
+                for _ in pool.imap_unordered(run_episode, episode_jobs):
                     bar.update()
     records = [r for r in load_records(out) if r["goal"] in {g.name for g in goals} and r["method"] in config.methods
                and r["trial"] < config.trials]
-    outputs = write_outputs(out, records, goals, figures=config.figures)
+    outputs = write_outputs(out, records, goals, figures=config.figures, protocol=config.protocol)
     return EvalSummary(ran=len(jobs), skipped=total - len(jobs), failed=sum(r["status"] != "ok" for r in records),
                        outputs=outputs)

@@ -84,7 +84,11 @@ def test_eval_runs_reports_and_resumes(tmp_path, goals_file, model_dir):
     assert {r["method"] for r in ok} == {"defnet", "oracle", "random"}
     assert {r["seed"] for r in ok} == {trial_seed(0, 0), trial_seed(0, 1)}
     oracle = [r for r in ok if r["method"] == "oracle"]
-    assert all(r["n_actions"] == 1 and r["stop_reason"] == "sequence_done" and r["error_mm"] < 30 for r in oracle)
+    # same_start: the goal is the oracle's fold of the trial's own start, so the oracle folding that
+    # start again lands on it exactly (the simulation is deterministic) and sees the same image
+    assert all(r["n_actions"] == 1 and r["stop_reason"] == "sequence_done" for r in oracle)
+    assert [(r["error_mm"], r["iou"]) for r in oracle] == [(0.0, 1.0), (0.0, 1.0)]
+    assert sorted(p.name for p in (out / "goals").glob("*.npz")) == ["my_corner__t000.npz", "my_corner__t001.npz"]
     assert all(0.0 <= r["iou"] <= 1.0 and r["error_mm"] >= 0 for r in ok)
     # the goal was never in the model's roadmap: how far its latent lies from the nearest node is on record
     assert all(r["goal_node_distance"] > 0 for r in ok if r["method"] == "defnet")
@@ -103,6 +107,8 @@ def test_eval_runs_reports_and_resumes(tmp_path, goals_file, model_dir):
 
     with pytest.raises(EvalError, match="holds a run with other settings \\(seed\\)"):
         run_eval(config(out, goals_file, model_dir, seed=1), progress=False)
+    with pytest.raises(EvalError, match="holds a run with other settings \\(protocol\\)"):
+        run_eval(config(out, goals_file, model_dir, protocol="fixed_goal"), progress=False)
     with pytest.raises(EvalError, match="holds a run with other settings \\(place_radius_px\\)"):
         run_eval(config(out, goals_file, model_dir, place_radius_px=0.0), progress=False)
     with pytest.raises(EvalError, match="holds a run with other settings \\(place_gain\\)"):
@@ -111,6 +117,19 @@ def test_eval_runs_reports_and_resumes(tmp_path, goals_file, model_dir):
         run_eval(config(out, goals_file, model_dir, keep_plan=False), progress=False)
     stored = json.loads((out / "run.json").read_text())
     assert stored["place_radius_px"] == 4.0 and stored["place_gain"] == 1.0 and stored["keep_plan"] is True and stored["goal_place"] is True
+
+
+def test_fixed_goal_protocol_uses_one_goal_made_on_the_nominal_towel(tmp_path, goals_file, model_dir):
+    out = tmp_path / "eval"
+    run_eval(config(out, goals_file, model_dir, methods=("oracle",), protocol="fixed_goal", figures=False),
+             progress=False)
+    assert sorted(p.name for p in (out / "goals").glob("*.npz")) == ["my_corner.npz"]
+    oracle = sorted((r for r in load_records(out) if r["status"] == "ok"), key=lambda r: r["trial"])
+    # each trial's start is moved and turned from the nominal towel the goal was folded on
+    assert len(oracle) == 2 and all(r["error_mm"] > 1.0 for r in oracle)
+    assert (out / "tables.md").read_text().startswith("Protocol fixed_goal")
+    with pytest.raises(ConfigError, match="protocol must be one of same_start, fixed_goal, got 'same'"):
+        config(out, goals_file, model_dir, protocol="same")
 
 
 def test_a_failing_episode_is_recorded_and_the_rest_go_on(tmp_path, goals_file, model_dir, monkeypatch):

@@ -61,3 +61,32 @@ def test_csv_outputs():
 
 def test_no_ablation_run_says_so():
     assert "none of the ablation methods was run" in render_markdown([r for r in RECORDS if r["method"] == "oracle"])
+
+
+def test_paired_differences_by_hand():
+    from defnet_core.eval.tables import paired_difference
+
+    records = [record("defnet", "g", 1, t, e, 1, 1.0) for t, e in enumerate([2.0, 4.0, 6.0])]
+    records += [record("ffn_no_subgoals", "g", 1, t, e, 1, 1.0) for t, e in enumerate([3.0, 6.0, 7.0])]
+    records.append(record("ffn_no_subgoals", "g", 1, 3, 9.0, 1, 1.0))  # no DeFNet trial 3: not a pair
+    # differences 1, 2, 1: mean 4/3, sample std sqrt(1/3), se sqrt(1/3) / sqrt(3) = 1/3
+    d = paired_difference(records, "ffn_no_subgoals", "defnet")
+    assert d.n == 3 and abs(d.mean - 4 / 3) < 1e-12 and abs(d.se - 1 / 3) < 1e-12
+    assert not d.tie  # 1.33 > 2 x 0.33
+    assert d.text(2) == "+1.33 ± 0.33"
+    same = paired_difference(records, "defnet", "defnet")
+    assert same.mean == 0.0 and same.tie
+    text = render_markdown(records, "same_start")
+    assert text.startswith("Protocol same_start: every trial's goal is the oracle's fold of that trial's own start.")
+    assert "| FFN without sub-goals | +1.33 ± 0.33 | +1.33 ± 0.33 |" in text
+
+
+def test_family_table():
+    from defnet_core.eval.tables import family_table
+
+    records = [dict(record("defnet", "a", 1, 0, 2.0, 1, 1.0), family="corners_in"),
+               dict(record("defnet", "b", 1, 0, 6.0, 1, 1.0), family="half_fold"),
+               dict(record("defnet", "c", 2, 0, 4.0, 2, 1.0), family="half_fold")]
+    rows = family_table(records)
+    assert rows["defnet"]["corners_in"].mean == 2.0 and rows["defnet"]["half_fold"].mean == 5.0
+    assert "| DeFNet | 2.00 ± 0.00 | 5.00 ± 1.00 | 4.00 ± 1.63 |" in render_markdown(records)
