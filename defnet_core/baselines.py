@@ -30,9 +30,10 @@ from typing import Callable
 import numpy as np
 
 from defnet_core.config import ConfigError
+from defnet_core.iim import Environment, Episode, IIMRun, run_iim
 from defnet_core.lsr import NoPathError
 from defnet_core.perception import HeightMapObservation
-from defnet_core.policy import Action, DeFNetPolicy, Environment, Episode, run_iim
+from defnet_core.policy import Action, DeFNetPolicy
 
 
 class UnknownMethodError(ConfigError):
@@ -58,14 +59,17 @@ def run_defnet(env: Environment, task: Task, policy: DeFNetPolicy) -> Episode:
 def run_defnet_no_iim(env: Environment, task: Task, policy: DeFNetPolicy) -> Episode:
     policy.check_goal(task.goal_observation)
     policy.reset(task.seed)
-    episode = Episode(observations=[env.observe()])
+    # the IIM's rules for the one plan (plan_empty, no_path); the actions after it are this method's
+    run = IIMRun(task.max_steps, policy.config.min_action_px, policy.config.extra_actions)
+    episode = run.episode
+    episode.observations.append(env.observe())
     try:
         plan = policy.plan(episode.observations[0], task.goal_observation)
     except NoPathError as exc:
-        return episode.stop("no_path", str(exc))
-    episode.plans.append(plan)
-    if plan.is_empty:
-        return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
+        run.no_path(str(exc))
+        return episode
+    if run.planned(plan):
+        return episode
     images = [episode.observations[0], *plan.subgoals[:-1], task.goal_observation]
     steps = min(len(plan.subgoals), task.max_steps)
     dropped = 0
@@ -83,15 +87,16 @@ def run_defnet_no_iim(env: Environment, task: Task, policy: DeFNetPolicy) -> Epi
 
 
 def run_ffn_no_subgoals(env: Environment, task: Task, policy: DeFNetPolicy) -> Episode:
+    """The IIM's rules without plans (so without a budget): act towards the goal until the action is
+    too short or after ``max_steps``."""
     policy.check_goal(task.goal_observation)
-    episode = Episode(observations=[env.observe()])
-    for _ in range(task.max_steps):
+    run = IIMRun(task.max_steps, policy.config.min_action_px, policy.config.extra_actions)
+    episode = run.episode
+    episode.observations.append(env.observe())
+    while True:
         action = policy.act(episode.observations[-1], task.goal_observation)
-        if action.too_short:
-            return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")
-        if not episode.execute(env, action):
+        if run.proposed(action) or run.execute(env, action):
             return episode
-    return episode.stop("max_steps", f"{task.max_steps} action(s) executed")
 
 
 def run_lsr_apm(env: Environment, task: Task, policy: DeFNetPolicy) -> Episode:

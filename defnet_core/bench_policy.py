@@ -8,7 +8,7 @@ mean degree ``degree``), with start and goal across its ring, so planning pays f
 search, all shortest paths of several hops and decoding intermediate nodes. Observations are a synthetic flat towel and a corner fold.
 
 - ``step``: DeFNetPolicy.step (plan + the action towards its first sub-goal not reached);
-- ``iim_step``: one iteration of run_iim (plan, act, execute, observe and the episode's
+- ``iim_step``: one iteration of defnet_core.iim.run_iim (plan, act, execute, observe and the episode's
   bookkeeping) over an environment whose execute and observe cost nothing;
 - ``plan`` and ``act`` alone;
 - ``goal_place``: the one FlowNet pass a step adds where its fold is placed by the goal's flow
@@ -29,10 +29,11 @@ import networkx as nx
 import numpy as np
 import torch
 
+from defnet_core.iim import run_iim
 from defnet_core.lsr import LSRConfig, Roadmap
 from defnet_core.models import make_model
 from defnet_core.perception import HeightMapObservation
-from defnet_core.policy import DeFNetPolicy, PolicyConfig, run_iim
+from defnet_core.policy import DeFNetPolicy, PolicyConfig
 from defnet_core.workspace import WorkspaceConfig
 
 TOWEL_PX = 120  # a 0.30 m towel at 2.5 mm/px

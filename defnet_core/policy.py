@@ -12,18 +12,14 @@
   frame, the trained network not quite), masked with the current cloth mask, PickNet's pick,
   place = pick + flow at the pick (defnet_core.models.picknet); the action in pixels and in
   table-frame metres (defnet_core.workspace).
-- IIM (:func:`run_iim`): after every pick-and-place the new observation is the new start; it stops
-  when the plan is empty, when the action is shorter than ``min_action_px`` (FabricFlowNet drops
-  actions under 10 px, REFERENCE.md), or after ``max_steps``, and it says why. The action is the
-  FAM's towards the plan's first sub-goal not yet reached (``act_on_plan``): a sub-goal towards
-  which the FAM moves the towel less than ``min_action_px`` is one the towel already shows; an
-  intermediate fold the goal image shows left alone takes its place from the flow towards the goal
-  (``goal_place``, :func:`fold_left_alone`). A replan longer than the rest of the plan just acted
-  on is set aside for that rest (``keep_plan``, :func:`kept_plan`).
+- IIM: the loop, its stops and its action budget are :mod:`defnet_core.iim` (run_iim, IIMRun). The
+  action it takes is the FAM's towards the plan's first sub-goal not yet reached (``act_on_plan``):
+  a sub-goal towards which the FAM moves the towel less than ``min_action_px`` is one the towel
+  already shows; an intermediate fold the goal image shows left alone takes its place from the flow
+  towards the goal (``goal_place``, :func:`fold_left_alone`). A replan longer than the rest of the
+  plan just acted on is set aside for that rest (``keep_plan``, defnet_core.iim.kept_plan).
 
-No ROS and no simulator here: an environment is anything with ``observe() -> HeightMapObservation``
-and ``execute(pick_xy, place_xy)``; an ``execute`` that refuses an action raises
-:class:`ActionRejected` and the episode stops with that reason.
+No ROS and no simulator here.
 """
 
 from __future__ import annotations
@@ -32,25 +28,18 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Protocol
+from typing import Callable
 
 import numpy as np
 import torch
 
 from defnet_core.config import require
-from defnet_core.lsr import NoPathError, Roadmap
+from defnet_core.lsr import Roadmap
 from defnet_core.models.checkpoint import load_model, save_checkpoint
 from defnet_core.models.flownet import flip_averaged_flow, flow_folding_down
 from defnet_core.models.picknet import pick_and_place_from_flow, place_from_flow
 from defnet_core.perception import HeightMapObservation, KinectConfig
 from defnet_core.workspace import WorkspaceConfig
-
-# Why an episode ended: the IIM's stops (its three conditions and our action_budget, see run_iim:
-# the episode ran to its end), a roadmap without a path between start and goal, an action the
-# environment refused, or (methods that precompute their actions) the sequence done.
-IIM_STOPS = ("plan_empty", "action_too_short", "max_steps", "action_budget")
-STOP_REASONS = IIM_STOPS + ("no_path", "action_rejected", "sequence_done")
-
 
 class PolicyInputError(ValueError):
     """An observation, goal or sub-goal handed to the policy is unusable; the message names it and why."""
@@ -58,10 +47,6 @@ class PolicyInputError(ValueError):
 
 class PolicyModelError(ValueError):
     """A model folder is missing a file or its parts do not fit together; the message names them."""
-
-
-class ActionRejected(Exception):
-    """Raised by an environment's ``execute`` that refuses an action (off the cloth, unreachable, ...)."""
 
 
 @dataclass(frozen=True)
@@ -73,10 +58,10 @@ class PolicyConfig:
     skip_reached_subgoals: bool = True  # FAM: act towards the plan's first sub-goal not yet reached (act_on_plan)
     sharpen_subgoals_m: float = 0.003  # FPM: decoded sub-goals take the start's / goal's heights within this (sharpen_subgoal)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
-    extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (run_iim)
-    keep_plan: bool = True  # IIM: a replan longer than the rest of the plan just acted on gives way to it (kept_plan)
+    extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (defnet_core.iim)
+    keep_plan: bool = True  # IIM: a replan longer than the rest of the plan acted on gives way to it (iim.kept_plan)
     goal_place: bool = True  # FAM: a fold the goal shows left alone is placed by the goal's flow (act_on_plan)
-    seed: int = 0  # of the draw among shortest paths; run_iim restarts it every episode
+    seed: int = 0  # of the draw among shortest paths; defnet_core.iim.run_iim restarts it every episode
     device: str = "cpu"
     mask_threshold_m: float | None = None  # cloth = height above this; None: config/camera.yaml's threshold
 
@@ -130,7 +115,7 @@ class PlanResult:
     decode: Callable[[np.ndarray], np.ndarray] = field(repr=False)  # (B, D) latents -> (B, S, S) metres
     start_height: np.ndarray = field(repr=False)  # the observation planned from
     sharpen_m: float = 0.0  # sharpen_subgoal's tolerance; 0: sub-goals as decoded
-    kept: bool = False  # the rest of an earlier plan, kept over a longer replan (kept_plan)
+    kept: bool = False  # the rest of an earlier plan, kept over a longer replan (iim.kept_plan)
     _decoded: dict = field(default_factory=dict, repr=False)
 
     def __len__(self) -> int:
@@ -192,46 +177,6 @@ class Action:
         length = float(np.linalg.norm(place_uv - pick_uv))
         return cls(pick_uv=pick_uv, place_uv=place_uv, pick_xy=workspace.pixel_to_table(pick_uv),
                    place_xy=workspace.pixel_to_table(place_uv), length_px=length, too_short=length < min_action_px)
-
-
-@dataclass
-class Episode:
-    """What one run of a method did: the executed actions, the observation before each and the final
-    one, the plan made before each decision (planning methods), and why it stopped."""
-
-    actions: list[Action] = field(default_factory=list)
-    observations: list[HeightMapObservation] = field(default_factory=list)
-    plans: list[PlanResult] = field(default_factory=list)
-    stop_reason: str = ""
-    stop_detail: str = ""
-
-    @property
-    def final_observation(self) -> HeightMapObservation:
-        return self.observations[-1]
-
-    def execute(self, env: "Environment", action: Action) -> bool:
-        """Execute ``action`` and record it and the observation after it; False (and the episode
-        stopped with "action_rejected") when the environment refuses it."""
-        try:
-            env.execute(action.pick_xy, action.place_xy)
-        except ActionRejected as exc:
-            self.stop("action_rejected", str(exc))
-            return False
-        self.actions.append(action)
-        self.observations.append(env.observe())
-        return True
-
-    def stop(self, reason: str, detail: str = "") -> "Episode":
-        if reason not in STOP_REASONS:
-            raise ValueError(f"stop reason {reason!r} is not one of {STOP_REASONS}")
-        self.stop_reason, self.stop_detail = reason, detail
-        return self
-
-
-class Environment(Protocol):
-    def observe(self) -> HeightMapObservation: ...
-
-    def execute(self, pick_xy, place_xy): ...
 
 
 class DeFNetPolicy:
@@ -308,8 +253,8 @@ class DeFNetPolicy:
     def height_map(self, value, name: str) -> np.ndarray:
         return checked_height_map(value, name, self.image_size)
 
-    def cloth_mask(self, value, height: np.ndarray, name: str) -> np.ndarray:
-        return checked_cloth_mask(value, height, name, self.mask_threshold_m)
+    def cloth_mask(self, height: np.ndarray, name: str) -> np.ndarray:
+        return checked_cloth_mask(height, name, self.mask_threshold_m)
 
     def check_goal(self, goal) -> np.ndarray:
         return check_goal_image(goal, self.image_size, self.mask_threshold_m)
@@ -402,7 +347,7 @@ class DeFNetPolicy:
         """The current cloth mask (S, S) and ``flow_of``'s (2, S, S) flow of the (observation, target)
         pair, zero off that cloth: PickNet learnt on ground-truth flow, zero off the cloth (picknet.py)."""
         current = self.height_map(observation, "observation")
-        cloth = self.cloth_mask(observation, current, "observation")
+        cloth = self.cloth_mask(current, "observation")
         pair = torch.from_numpy(np.stack([current, self.height_map(target, "subgoal")])[None]).to(self.device)
         return cloth, flow_of(pair)[0] * torch.from_numpy(cloth).to(self.device)
 
@@ -414,7 +359,7 @@ class DeFNetPolicy:
         if self.apm is None:
             raise PolicyModelError("this model has no APM (apm.pt): the lsr_apm method needs one")
         current = self.height_map(observation, "observation")
-        cloth = self.cloth_mask(observation, current, "observation")
+        cloth = self.cloth_mask(current, "observation")
         z_current = torch.from_numpy(self.encode(current[None])).float().to(self.device)
         z_next = torch.as_tensor(np.asarray(next_latent, dtype=np.float32).reshape(1, -1), device=self.device)
         pick, place = self.apm.predict_pixels(z_current, z_next)[0].cpu().numpy().astype(np.float64)
@@ -494,15 +439,15 @@ def checked_height_map(value, name: str, image_size: int) -> np.ndarray:
     return height.astype(np.float32, copy=False)
 
 
-def checked_cloth_mask(value, height: np.ndarray, name: str, mask_threshold_m: float) -> np.ndarray:
-    """The observation's own mask, or (a bare height map, a decoded sub-goal) height above the cloth
-    threshold; refused when empty."""
-    if isinstance(value, HeightMapObservation):
-        mask = np.asarray(value.mask) > 0
-        if mask.shape != height.shape:
-            raise PolicyInputError(f"{name}'s mask must be {height.shape}, got shape {mask.shape}")
-    else:
-        mask = height > mask_threshold_m
+def checked_cloth_mask(height: np.ndarray, name: str, mask_threshold_m: float) -> np.ndarray:
+    """The cloth of a height map: height above the cloth threshold; refused when empty.
+
+    One rule for every image the policy sees (an observation, a goal, a decoded sub-goal), and never
+    the observation's own mask: ``fam_proposer`` gets the observation as a bare 32FC1 height map,
+    so the graph and ``defnet eval`` see the same cloth only if it follows from the heights alone.
+    The height mapper's output is 0 off its own mask, so this differs from that mask only where a
+    cloth pixel lies lower than the threshold (the towel's edge at half height)."""
+    mask = height > mask_threshold_m
     if not mask.any():
         raise PolicyInputError(f"{name} is empty: no cloth (no height above {mask_threshold_m * 1000:.1f} mm) in the "
                                f"workspace")
@@ -514,7 +459,7 @@ def check_goal_image(goal, image_size: int, mask_threshold_m: float) -> np.ndarr
     of it inside the workspace (cloth on the ROI's border runs out of view: a goal the robot could not
     be shown, let alone reach)."""
     height = checked_height_map(goal, "goal", image_size)
-    mask = checked_cloth_mask(goal, height, "goal", mask_threshold_m)
+    mask = checked_cloth_mask(height, "goal", mask_threshold_m)
     edge = np.concatenate([mask[0], mask[-1], mask[:, 0], mask[:, -1]])
     if edge.any():
         raise PolicyInputError(f"goal reaches outside the workspace: {int(np.count_nonzero(edge))} cloth pixel(s) on "
@@ -527,92 +472,3 @@ def nearest_cloth_pixel(uv, cloth_mask: np.ndarray) -> np.ndarray:
     cloth = np.argwhere(cloth_mask)  # rows of (v, u)
     v, u = cloth[np.argmin(((cloth - np.asarray(uv, dtype=np.float64)[::-1]) ** 2).sum(axis=1))]
     return np.array([u, v], dtype=np.float64)
-
-
-# (observation, plan) -> (index of the sub-goal acted towards, action)
-Proposer = Callable[[HeightMapObservation, PlanResult], tuple[int, Action]]
-
-
-def over_budget(first_steps: int | None, actions: int, extra_actions: int, plan_steps: int) -> str | None:
-    """The detail of run_iim's ``action_budget`` stop, else None: once the episode's first plan of
-    ``first_steps`` is spent (``actions`` executed >= it; None: no plan yet), a plan of
-    ``plan_steps`` is followed only if it fits in what is left of the first plan's steps plus
-    ``extra_actions``."""
-    if first_steps is None or actions < first_steps:
-        return None
-    left = first_steps + extra_actions - actions
-    if plan_steps <= left:
-        return None
-    return (f"the plan's {plan_steps} step(s) do not fit in the {max(left, 0)} action(s) left of the budget "
-            f"(the first plan's {first_steps} step(s) + {extra_actions} extra; {actions} executed)")
-
-
-def kept_plan(previous: PlanResult, acted_on: int, replan: PlanResult) -> PlanResult:
-    """The plan the IIM follows after an action towards ``previous``'s sub-goal ``acted_on``: the
-    replan, unless it is longer than what ``previous`` has left after that sub-goal, then that rest.
-
-    A replan that grows says the roadmap put the new observation on a node off the path, not that
-    the towel needs more folds: after a first corner folded in, a towel whose state sits on a
-    sibling of the planned node (states of one fold split between two clusters, BENCHMARKS.md "Why
-    the roadmap planned about 88 % right") is 4-5 steps from the all-corners goal where the plan has
-    3 left, and the budget ends the fold. The rest of the plan still holds the folds to make. An
-    empty replan (the goal's node reached) and one of no more steps than the rest are followed: the
-    IIM's replanning, which mends a fold that went elsewhere, is kept wherever it does not lengthen
-    the way. Chosen by closed-loop runs on the validation goals (BENCHMARKS.md, "The IIM's stops")."""
-    left = len(previous) - acted_on - 1
-    if replan.is_empty or left < 1 or len(replan) <= left:
-        return replan
-    return previous.rest(acted_on, replan)
-
-
-def run_iim(policy: DeFNetPolicy, env: Environment, goal, max_steps: int | None = None, seed: int | None = None,
-            propose: Proposer | None = None) -> Episode:
-    """The IIM loop (paper, Sec. "Iterative interactive module"): plan from the current observation,
-    act towards the plan's first sub-goal, execute, observe, repeat.
-
-    Its stops: the plan is empty, the action is too short, ``max_steps`` actions, and one of ours,
-    ``action_budget`` (over_budget): the episode may spend as many actions as its first plan had
-    steps plus the config's ``extra_actions`` (default 1), and once the first plan's steps are spent
-    a replan is followed only if it fits in the actions left. With the config's ``keep_plan`` a
-    replan longer than the rest of the plan just acted on gives way to that rest (kept_plan). The
-    IIM retries a fold that did not reach its node, and replans one that went elsewhere; the budget
-    ends an episode whose replans keep
-    the towel on one node (corrections of 10-20 px the roadmap does not resolve) or lead back through
-    earlier states, and it does not start a path it cannot finish: after the planned folds a replan of
-    several steps means the towel lies off the roadmap's path (a short fold), and the first fold of
-    such a path, 40-100 px across a nearly folded towel, undoes more than it mends. It was chosen by
-    closed-loop runs on the validation goals (config/validation_goals.yaml, BENCHMARKS.md), against no
-    budget, a budget on the action count alone and stopping at the first replan longer than the first plan.
-
-    ``propose(observation, plan) -> (sub-goal index, action)`` chooses the action (default: the FAM
-    towards the plan's first sub-goal not yet reached, DeFNetPolicy.act_on_plan; the LSR-V2 baseline
-    passes the APM's towards the first). The
-    path draw restarts from ``seed`` (else the config's), so an episode is reproducible.
-    """
-    max_steps = policy.config.max_steps if max_steps is None else max_steps
-    require(isinstance(max_steps, int) and max_steps >= 1, f"max_steps must be an int >= 1, got {max_steps!r}")
-    propose = propose or policy.act_on_plan
-    policy.check_goal(goal)  # a bad goal is an error before anything moves
-    policy.reset(seed)
-    episode = Episode(observations=[env.observe()])
-    acted_on = None  # the sub-goal of the last plan the last action went towards
-    for _ in range(max_steps):
-        observation = episode.observations[-1]
-        try:
-            plan = policy.plan(observation, goal)
-        except NoPathError as exc:
-            return episode.stop("no_path", str(exc))
-        if policy.config.keep_plan and acted_on is not None:
-            plan = kept_plan(episode.plans[-1], acted_on, plan)
-        episode.plans.append(plan)
-        if plan.is_empty:
-            return episode.stop("plan_empty", f"start node {plan.start_node} is the goal node")
-        spent = over_budget(len(episode.plans[0]), len(episode.actions), policy.config.extra_actions, len(plan))
-        if spent:
-            return episode.stop("action_budget", spent)
-        acted_on, action = propose(observation, plan)
-        if action.too_short:
-            return episode.stop("action_too_short", f"{action.length_px:.1f} px < {policy.config.min_action_px} px")
-        if not episode.execute(env, action):
-            return episode
-    return episode.stop("max_steps", f"{max_steps} action(s) executed")

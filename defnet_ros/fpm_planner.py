@@ -19,7 +19,7 @@ Sec. "Foldable planning module"). Interfaces (QoS in brackets):
   ``/defnet/action_info`` (fam_proposer), in [reliable, 10]: the step of the fold the coordinator is
   at and which sub-goal each action went towards. Every plan info names the latest fold step; after
   an action (a non-zero fold step) a replan longer than the rest of that action's plan gives way to
-  the rest (``keep_plan``, defnet_core.policy.kept_plan), as in run_iim.
+  the rest (``keep_plan``, defnet_core.iim.kept_plan), as in run_iim.
 
 Parameters: see config/nodes.yaml, section ``fpm_planner``.
 """
@@ -38,7 +38,8 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from defnet_core.lsr import NoPathError
-from defnet_core.policy import PolicyConfig, PolicyInputError, PlanResult, kept_plan
+from defnet_core.iim import empty_plan_detail, kept_plan
+from defnet_core.policy import PolicyConfig, PolicyInputError, PlanResult
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, numpy_to_image
 from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, LATEST_SENSOR,
                                        OBSERVATION_TOPIC, PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC,
@@ -134,7 +135,7 @@ class FpmPlanner(Node):
         meta = dict(steps_remaining=len(plan), n_shortest_paths=plan.n_shortest_paths, start_node=plan.start_node,
                     goal_node=plan.goal_node, goal_distance=plan.goal_distance, kept=plan.kept, **stamps)
         if plan.is_empty:
-            return PlanInfo("plan_empty", f"start node {plan.start_node} is the goal node", **meta), None, current
+            return PlanInfo("plan_empty", empty_plan_detail(plan.start_node), **meta), None, current
         bounded_put(self.plans, stamp_ns(msg.header.stamp), plan, self.buffer_size)
         what = (f"the rest {plan.path} of fold step {self.fold_step_ns}'s plan, kept over a longer replan" if plan.kept
                 else f"path {plan.path}, one of {plan.n_shortest_paths} shortest")

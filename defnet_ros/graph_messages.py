@@ -11,7 +11,7 @@ why, and values ``outcome``, ``steps_remaining`` (sub-goals left, 0 for the empt
 ``n_shortest_paths``, ``start_node``, ``goal_node``, ``goal_distance`` (L1 latent distance of the
 goal to its node), ``goal_stamp`` (the goal image's stamp), ``fold_step_stamp`` (the latest fold
 step the planner had, below) and ``kept`` (``true`` when the plan is the rest of the last step's
-plan, kept over a longer replan: defnet_core.policy.kept_plan). A ``planned`` answer comes with a
+plan, kept over a longer replan: defnet_core.iim.kept_plan). A ``planned`` answer comes with a
 sub-goals (stacked) on ``/defnet/subgoal`` of the same stamp, published before the plan info.
 
 Fold steps: the coordinator publishes a std_msgs/Header on ``/defnet/fold_step`` (reliable, transient

@@ -1,13 +1,14 @@
 """iim_coordinator: the IIM loop (paper, Sec. "Iterative interactive module") over the node graph.
 
-The ROS counterpart of :func:`defnet_core.policy.run_iim`: each step takes a fresh observation (one
-stamped after the arm is back home and the towel had ``settle_s`` to settle), the planner's answer
-for it (plan info + sub-goal) and the proposer's action for it, all matched by the observation's
-stamp, sends the action to ur5_driver and waits for its result; it stops when the plan is empty, the
-action is shorter than ``min_action_px``, after ``max_steps`` actions, or when, the fold's first
-plan's steps spent, a replan does not fit in those steps plus ``extra_actions`` (``action_budget``,
-see defnet_core.policy.run_iim), the IIM's stops: the fold ran to its end; or when
-something fails (it then answers false with the reason).
+A thin node that drives :class:`defnet_core.iim.IIMRun`, the same rules :func:`defnet_core.iim.run_iim`
+runs over the simulator in ``defnet eval``, with what arrives over the graph: each step takes a
+fresh observation (one stamped after the arm is back home and the towel had ``settle_s`` to
+settle), the planner's answer for it (plan info + sub-goal) and the proposer's action for it, all
+matched by the observation's stamp, feeds the plan info and the action to the IIMRun, sends the
+action to ur5_driver and waits for its result. The IIMRun's stops end the fold (the plan is empty,
+the action is shorter than ``min_action_px``, ``max_steps`` actions, the action budget of the first
+plan's steps plus ``extra_actions``: the fold ran to its end; no path on the roadmap); so does
+something failing on the graph (it then answers false with the reason).
 Interfaces (QoS in brackets):
 
 - ``/fold`` std_srvs/Trigger: runs one fold to the latest goal and answers when it ends: ``success``
@@ -61,9 +62,10 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header, String
 from std_srvs.srv import Trigger
 
+from defnet_core.iim import IIM_STOPS, IIMRun, PlanSummary
 from defnet_core.metrics import mask_iou
 from defnet_core.perception import KinectConfig
-from defnet_core.policy import IIM_STOPS, PolicyConfig, over_budget
+from defnet_core.policy import Action, PolicyConfig
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import (ImageFormatError, image_to_numpy, numpy_to_image, points_to_pose_array,
                                     pose_array_to_points)
@@ -306,44 +308,43 @@ class IimCoordinator(Node):
 
     # --- the IIM loop --------------------------------------------------------------------------------
     def fold(self, goal: Goal) -> FoldReport:
-        steps, current, first_plan = 0, None, None
+        run = IIMRun(self.max_steps, self.min_action_px, self.extra_actions)
+        current = None
         ready_ns, ready_wall = self.now_ns(), time.monotonic()
         fold_step = self.publish_fold_step(0)  # the stamp of the observation the last action came from; 0: none
         try:
-            while True:
-                self.set_status(f"folding: step {steps + 1}/{self.max_steps}: waiting for a plan")
+            while run.stop is None:
+                step = run.actions_executed + 1
+                self.set_status(f"folding: step {step}/{self.max_steps}: waiting for a plan")
                 stamp, info, points = self.next_step(ready_ns, goal, fold_step)
                 with self._inputs:
                     current = self.observations[stamp]
-                if info.outcome == "plan_empty":
-                    raise FoldAborted("plan_empty", info.message)
+                if info.outcome == "no_path":
+                    run.no_path(f"fpm_planner: {info.message}")
+                    break
                 if not info.ok:
                     raise FoldAborted(info.outcome, f"fpm_planner: {info.message}")
-                spent = over_budget(first_plan, steps, self.extra_actions, info.steps_remaining)
-                if spent:
-                    raise FoldAborted("action_budget", spent)
-                if first_plan is None:
-                    first_plan = info.steps_remaining
+                if run.planned(PlanSummary(info.steps_remaining, info.start_node)):
+                    break
                 if len(points) != 2:
                     raise FoldAborted("no_action", "fam_proposer proposed no action (its log says why)")
-                length_px = float(np.linalg.norm(points[1, :2] - points[0, :2])) / self.workspace.metres_per_pixel
+                action = self.action_of(points)
                 with self._inputs:
                     subgoal = self.subgoals.get(stamp)
                 self.publish_debug(current, subgoal, goal, points)
-                if length_px < self.min_action_px:
-                    raise FoldAborted("action_too_short", f"{length_px:.1f} px < {self.min_action_px} px")
+                if run.proposed(action):
+                    break
                 if self._cancel.is_set():
-                    raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} before action {steps + 1}")
+                    raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} before action {step}")
                 motion_start = time.monotonic()
                 fold_step = self.publish_fold_step(stamp)
-                self.execute(stamp, points, steps)
-                steps += 1
+                self.execute(stamp, points, step)
                 ready_ns, now = self.now_ns(), time.monotonic()
-                self.publish_timing(steps, stamp, ready_wall, motion_start, now)
+                self.publish_timing(step, stamp, ready_wall, motion_start, now)
                 ready_wall = now
-                if steps >= self.max_steps:
+                if run.executed(action):  # max_steps: the state it ended in is the next fresh frame
                     current = self.fresh_observation(ready_ns)
-                    raise FoldAborted("max_steps", f"{steps} action(s) executed")
+            reason, detail = run.stop.reason, run.stop.detail
         except FoldAborted as end:
             reason, detail = end.reason, end.detail
         if current is None:  # it ended before its first plan: the latest observation is the state
@@ -351,7 +352,12 @@ class IimCoordinator(Node):
                 current = next(reversed(self.observations.values()), None)
         iou = mask_iou(self.goal_decoder.mask(current), goal.mask) if current is not None else None
         self.publish_debug(current, None, goal, None)
-        return FoldReport(steps, reason, detail, iou)
+        return FoldReport(run.actions_executed, reason, detail, iou)
+
+    def action_of(self, points: np.ndarray) -> Action:
+        """The proposer's [grasp, place] (base_link) as an action in the observation's pixels."""
+        pick_uv, place_uv = self.workspace.table_to_pixel(self.workspace.base_to_table(points)[:, :2])
+        return Action.from_pixels(pick_uv, place_uv, self.workspace, self.min_action_px)
 
     def publish_fold_step(self, stamp: int) -> int:
         self.fold_step_pub.publish(Header(stamp=Time(nanoseconds=stamp).to_msg()))
@@ -400,11 +406,11 @@ class IimCoordinator(Node):
                              self.plan_timeout_s, "fresh observation", cancellable=False)
 
     def execute(self, stamp: int, points: np.ndarray, step: int) -> None:
-        """One pick-and-place through the driver; FoldAborted unless it succeeded."""
+        """Step ``step``'s (from 1) pick-and-place through the driver; FoldAborted unless it succeeded."""
         request = points_to_pose_array(points, Header(stamp=Time(nanoseconds=stamp).to_msg(), frame_id=BASE_FRAME))
         with self._state:
             self._motion_stamp = stamp
-        self.set_status(f"folding: step {step + 1}/{self.max_steps}: the arm executes the action")
+        self.set_status(f"folding: step {step}/{self.max_steps}: the arm executes the action")
         try:
             # a reliable, volatile request reaches only a driver already matched: wait until the
             # driver's own subscription is in the graph and matched (just after start-up discovery may
@@ -422,7 +428,7 @@ class IimCoordinator(Node):
             with self._state:
                 self._motion_stamp = None
         if outcome == "stopped" and self._cancel.is_set():
-            raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} during action {step + 1}: {message}")
+            raise FoldAborted("cancelled", f"cancelled on {FOLD_CANCEL_SERVICE} during action {step}: {message}")
         if not success:
             raise FoldAborted(f"driver_{outcome.replace(' ', '_')}", f"ur5_driver: {message}")
 

@@ -1,4 +1,5 @@
-"""DeFNetPolicy and the IIM loop on a tiny random-weight model, in the simulator (9x9 towel).
+"""DeFNetPolicy and the IIM loop (defnet_core.iim.run_iim) on a tiny random-weight model, in the
+simulator (9x9 towel).
 
 The roadmap is built by lsr.build_roadmap over the latents of three real observations, flat ->
 one corner in -> two corners in, so plans between them are known: two steps from flat to the
@@ -17,9 +18,9 @@ from defnet_core.lsr import LSRConfig, Roadmap, build_roadmap
 from defnet_core.models.flownet import flip_averaged_flow
 from defnet_core.models.picknet import flow_at_pick
 from defnet_core.perception import HeightMapObservation
-from defnet_core.policy import (STOP_REASONS, Action, ActionRejected, DeFNetPolicy, PolicyConfig, PolicyInputError,
-                                PolicyModelError, fold_left_alone, kept_plan, over_budget, run_iim,
-                                sharpen_subgoal)
+from defnet_core.iim import STOP_REASONS, ActionRejected, kept_plan, run_iim
+from defnet_core.policy import (Action, DeFNetPolicy, PolicyConfig, PolicyInputError, PolicyModelError,
+                                fold_left_alone, sharpen_subgoal)
 from defnet_core.workspace import WorkspaceConfig
 from sim_bridge.cell import SimCell
 from sim_bridge.goals import GoalLibrary
@@ -336,17 +337,6 @@ class ScriptedEnv:
 
     def execute(self, pick_xy, place_xy):
         self.executed.append((pick_xy, place_xy))
-
-
-def test_over_budget_follows_a_replan_only_when_it_fits_in_the_actions_left():
-    assert over_budget(None, 0, 1, 3) is None  # no plan yet
-    assert over_budget(2, 1, 1, 4) is None  # within the first plan's steps a replan of any length is followed
-    assert over_budget(2, 2, 1, 1) is None  # the extra action on a one-step plan (a retry, or one fold more)
-    assert over_budget(2, 2, 1, 2) == ("the plan's 2 step(s) do not fit in the 1 action(s) left of the budget "
-                                       "(the first plan's 2 step(s) + 1 extra; 2 executed)")
-    assert over_budget(2, 3, 1, 1).startswith("the plan's 1 step(s) do not fit in the 0 action(s) left")
-    assert over_budget(1, 1, 0, 1).startswith("the plan's 1 step(s) do not fit in the 0 action(s) left")
-    assert over_budget(1, 1, 3, 3) is None and over_budget(1, 2, 3, 3).startswith("the plan's 3 step(s)")
 
 
 def test_stop_action_budget_when_the_replan_does_not_fit_in_the_extra_actions(models, chain, states):

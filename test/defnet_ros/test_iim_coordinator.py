@@ -299,6 +299,19 @@ def test_an_action_below_the_threshold_ends_the_fold_before_it_moves(make_rig):
     assert rig.cell.requests == []
 
 
+def test_a_plan_without_a_roadmap_path_ends_the_fold_as_a_failure(make_rig):
+    rig = make_rig()
+    rig.cell.outcomes = ["planned", "no_path"]
+    rig.set_goal(goal_image())
+
+    answer = rig.call(rig.fold_client)
+
+    assert not answer.success  # no_path is no stop of the IIM's own: the fold did not run to its end
+    assert answer.message.startswith("1 step(s)") and answer.message.endswith(
+        "stopped: no_path (fpm_planner: scripted no_path)")
+    assert len(rig.cell.requests) == 1
+
+
 # --- faults ---------------------------------------------------------------------------------------------
 def test_a_fold_while_one_runs_is_refused_and_cancel_stops_the_arm(make_rig):
     rig = make_rig()
