@@ -175,13 +175,20 @@ class CameraMountConfig:
 
 @dataclass(frozen=True)
 class DepthNoiseModel:
-    """The depth sensor's errors: what the simulated Kinect adds, and what the cloth mask must ignore."""
+    """The depth sensor's errors, as the simulated Kinect adds them.
+
+    The height mapper does not read these: it estimates each frame's noise from the frame itself
+    (:class:`HeightMapper`), because the real sensor's noise is not known exactly and the simulator
+    draws a different sigma per episode (:meth:`sim_bridge.kinect.SimKinect.reseed`).
+    """
 
     sigma_mm: float = 1.0            # Gaussian noise along the optical axis
     quantisation_mm: float = 1.0     # readings are rounded to multiples of this (>= 1: the image is uint16 mm)
     missing_fraction: float = 0.005  # share of pixels reported as 0 (no reading) at random
     min_range_m: float = 0.5         # the Kinect V2 reports 0 outside its working range
     max_range_m: float = 4.5
+    flying_pixel_fraction: float = 0.5     # share of the pixels next to a depth edge that read a mixed depth
+    flying_pixel_min_step_mm: float = 5.0  # a depth edge: the 3x3 neighbourhood spans more than this
     seed: int = 0                    # seeds the simulated noise; same seed -> same frames
 
     def __post_init__(self):
@@ -194,37 +201,53 @@ class DepthNoiseModel:
         require(_finite(self.min_range_m, self.max_range_m) and 0.0 <= self.min_range_m < self.max_range_m <= 65.0,
                 f"need 0 <= min_range_m < max_range_m <= 65 m (uint16 mm), "
                 f"got {self.min_range_m!r}, {self.max_range_m!r}")
+        require(_finite(self.flying_pixel_fraction) and 0.0 <= self.flying_pixel_fraction <= 1.0,
+                f"flying_pixel_fraction must be in [0, 1], got {self.flying_pixel_fraction!r}")
+        require(_finite(self.flying_pixel_min_step_mm) and 0.0 <= self.flying_pixel_min_step_mm <= 1000.0,
+                f"flying_pixel_min_step_mm must be in [0, 1000] mm, got {self.flying_pixel_min_step_mm!r}")
         require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
                 f"seed must be an int >= 0, got {self.seed!r}")
 
-    # A table pixel reads above the table by more than this only with probability
-    # P(N(0,1) > MASK_NOISE_SIGMAS) ~ 2.9e-7 per depth sample (plus at most half a quantisation
-    # step of rounding): about 0.02 false cloth pixels per 200x200 map, each map pixel taking 1-2
-    # depth samples at 0.9 m (2.46 mm footprint, 2.5 mm pixels). 4 sigmas would give ~1-2.
-    MASK_NOISE_SIGMAS = 5.0
 
-    @property
-    def noise_floor_m(self) -> float:
-        """Height above the table that sensor noise alone practically never exceeds (see above)."""
-        return (self.MASK_NOISE_SIGMAS * self.sigma_mm + 0.5 * self.quantisation_mm) / 1000.0
+def _is_int(value, low: int, high: int) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool) and low <= value <= high
 
 
 @dataclass(frozen=True)
 class HeightMapConfig:
-    """How a depth image becomes a height map (see :class:`HeightMapper`)."""
+    """How a depth image becomes a height map and its cloth mask (see :class:`HeightMapper`)."""
 
-    mask_threshold_m: float | None = None  # cloth = height above this; None -> the noise model's floor
+    # Cloth in a clean height map (this mapper's output, a goal array, a decoded sub-goal): height
+    # above this. The mapper's own per-frame threshold is estimated from the frame's noise and
+    # capped here, so what a clean-map reader calls cloth lies within the frame's mask (up to the
+    # mask's clean-up), even in a frame whose noise estimate is inflated (an arm's edges).
+    mask_threshold_m: float = 0.0055
     max_height_m: float = 0.25             # points higher (the gripper, the arm) are not part of the scene
     max_fill_px: int = 2                   # holes this close to a reading are filled; farther ones stay unobserved
+    median_px: int = 5                     # median filter of the height map before thresholding: 1 (none), 3 or 5
+    noise_sigmas: float = 5.0              # frame threshold = this many sigmas of the filtered map's noise
+    grow_fraction: float = 0.5             # the mask grows from pixels above the frame threshold into
+                                           # those above this fraction of it
+    min_threshold_m: float = 0.002         # the frame threshold's floor (2 steps of the 1 mm depth readings)
+    min_blob_px: int = 25                  # cloth blobs and holes in the cloth smaller than this are noise
 
     def __post_init__(self):
-        require(self.mask_threshold_m is None or (_finite(self.mask_threshold_m) and 0.0 < self.mask_threshold_m < 0.1),
-                f"mask_threshold_m must be null or in (0, 0.1) m, got {self.mask_threshold_m!r}")
+        require(_finite(self.mask_threshold_m) and 0.0 < self.mask_threshold_m < 0.1,
+                f"mask_threshold_m must be in (0, 0.1) m, got {self.mask_threshold_m!r}")
         require(_finite(self.max_height_m) and 0.0 < self.max_height_m <= 2.0,
                 f"max_height_m must be in (0, 2] m, got {self.max_height_m!r}")
-        require(isinstance(self.max_fill_px, int) and not isinstance(self.max_fill_px, bool)
-                and 0 <= self.max_fill_px <= 10,
-                f"max_fill_px must be an int in [0, 10], got {self.max_fill_px!r}")
+        require(_is_int(self.max_fill_px, 0, 10), f"max_fill_px must be an int in [0, 10], got {self.max_fill_px!r}")
+        require(self.median_px in (1, 3, 5) and _is_int(self.median_px, 1, 5),
+                f"median_px must be 1, 3 or 5, got {self.median_px!r}")
+        require(_finite(self.noise_sigmas) and 0.0 <= self.noise_sigmas <= 20.0,
+                f"noise_sigmas must be in [0, 20], got {self.noise_sigmas!r}")
+        require(_finite(self.grow_fraction) and 0.0 < self.grow_fraction <= 1.0,
+                f"grow_fraction must be in (0, 1], got {self.grow_fraction!r}")
+        require(_finite(self.min_threshold_m) and 0.0 < self.min_threshold_m <= self.mask_threshold_m,
+                f"min_threshold_m must be in (0, mask_threshold_m = {self.mask_threshold_m!r}] m, "
+                f"got {self.min_threshold_m!r}")
+        require(_is_int(self.min_blob_px, 0, 10_000),
+                f"min_blob_px must be an int in [0, 10000], got {self.min_blob_px!r}")
 
 
 @dataclass(frozen=True)
@@ -248,9 +271,8 @@ class KinectConfig:
 
     @property
     def mask_threshold_m(self) -> float:
-        if self.height_map.mask_threshold_m is not None:
-            return self.height_map.mask_threshold_m
-        return self.noise.noise_floor_m
+        """Cloth in a clean height map: height above this (``height_map.mask_threshold_m``)."""
+        return self.height_map.mask_threshold_m
 
 
 # --- depth -> points -------------------------------------------------------------------------------
@@ -309,7 +331,8 @@ def base_to_pixel(workspace: WorkspaceConfig, xyz) -> np.ndarray:
 
 
 # --- the height map --------------------------------------------------------------------------------
-_NEIGHBOURS = np.ones((3, 3), np.uint8)  # 8-neighbourhood for the hole fill
+_NEIGHBOURS = np.ones((3, 3), np.uint8)    # 8-neighbourhood: the hole fill, the mask's opening
+_EDGE_WINDOW = np.ones((5, 5), np.uint8)   # the cloth within 2 px of a pixel (its local top)
 
 
 @dataclass(frozen=True)
@@ -326,32 +349,89 @@ class HeightMapObservation:
 class HeightMapper:
     """Turns depth images of one camera into :class:`HeightMapObservation`\\ s of the workspace ROI.
 
-    Per frame: back-project every valid depth pixel, move it into the table frame, keep the points
-    inside the ROI and below ``max_height_m``, and take the highest point per map pixel (the top
-    surface, which is what a top-down observation shows). A 512x424 image over a 2.5 mm grid leaves
-    map pixels with no point (the depth pixels' footprint at 0.9 m is ~2.46 mm, so the grids alias;
-    the sensor drops pixels; raised objects hide the table behind them): those within
-    ``max_fill_px`` of a reading are filled from it (see the loop below). Heights below the cloth
-    threshold are sensor noise on the flat table and are set to 0, so that sim and real maps agree
-    off the cloth; negative heights go with them.
+    Per frame:
+
+    1. Top surface. Back-project every valid depth pixel, move it into the table frame, keep the
+       points inside the ROI and below ``max_height_m``, and take the highest point per map pixel
+       (what a top-down observation shows). A 512x424 image over a 2.5 mm grid leaves map pixels
+       with no point (the depth pixels' footprint at 0.9 m is ~2.46 mm, so the grids alias; the
+       sensor drops pixels; raised objects hide the table behind them): those within
+       ``max_fill_px`` of a reading are filled from it (:meth:`_fill_holes`).
+    2. Median filter (``median_px``, 5x5 by default). A Kinect V2 at 0.9 m has 1-3 mm of depth
+       noise, plus flying pixels (mixed depths) along every depth edge, against a towel layer of a
+       few mm (8 mm in the simulator, 3-5 mm for a real towel). The median of 25 samples spreads
+       ~0.3 of their sigma, ignores up to 12 outliers (a 1 px band of flying pixels along an edge
+       does not move it) and keeps steps where they are: a straight edge stays exactly in place,
+       a right-angled corner loses its corner pixel and the two beside it. One frame filtered this
+       way is as quiet as ~10 averaged frames, without their latency or the blur of a towel that
+       moves, and one depth frame stays one observation, sim and real alike.
+    3. Threshold from the frame's own noise. The raw map's noise sigma is estimated from its
+       residual to the filtered map (:meth:`_noise_sigma`: flat table and flat cloth carry the
+       same noise, edges are few and clipped), scaled to the filtered map's
+       (:data:`MEDIAN_NOISE_RATIO`), and the seed threshold is ``noise_sigmas`` of that, at least
+       ``min_threshold_m`` (the 1 mm steps of the readings and a table calibrated to ~1 mm) and at
+       most ``mask_threshold_m``: 2 mm at sigma 1 mm, 3.1 mm at 2 mm, 4.5 mm at 3 mm. No sigma is
+       taken from the configuration: the simulator draws one per episode, and the real sensor's
+       is not known exactly (it varies with range, surface and temperature).
+    4. Hysteresis and clean-up (:meth:`_hysteresis`, :meth:`_clean_mask`): the mask grows from the
+       seeds into pixels above half the threshold, and its outline sits at the half-height of the
+       edge beside it; a 3x3 opening removes specks and 1 px spurs, cloth blobs smaller than
+       ``min_blob_px`` are dropped (noise peaks, flying pixels around an arm) and holes smaller
+       than that are filled (a dropout cluster inside the towel).
+
+    The height map returned is the filtered one on the mask (>= 0) and 0 elsewhere: at 3 mm of
+    noise the raw map's pixels scatter by 40 % of a simulated 7.5 mm layer, the filtered map's by
+    12 %, so the layer steps the models must read stay steps (a folded corner's two layers read
+    1 and 2 layers at 99 % of their pixels, test_perception.py). Off the cloth it is 0, so that sim
+    and real maps agree there.
+
+    Smallest layer resolved (a 0.3 m square masked with IoU >= 0.95, flying pixels on; measured
+    by test_perception.py): 4 mm at sigma 1 and 2 mm, 5 mm at 3 mm; the 8 mm simulated layer at
+    all three. A 3 mm real towel needs the raw map at ~1 mm of noise and the floor at 1.5 mm
+    (then 3 mm layers give IoU 0.99): at 2-3 mm of sensor noise that is the mean of 4-9 frames of
+    the resting towel before the map (it does not move between actions), and a table calibrated
+    to well under 1 mm, since the floor is what keeps a table offset out of the mask.
     """
 
+    # The filtered map's noise sigma / the raw map's, by median_px. The median of k x k i.i.d.
+    # samples spreads sqrt(pi / 2) sigma / k (0.25 for k = 5); measured on the simulated Kinect's
+    # table at sigma 2-4 mm it is 0.31 (k = 5) and 0.5 (k = 3), because filled pixels repeat a
+    # neighbour; at 1 mm the 1 mm rounding makes it smaller, so the ratio errs on the safe side.
+    MEDIAN_NOISE_RATIO = {1: 1.0, 3: 0.5, 5: 0.31}
+    # sigma clipping of the residual: beyond 4 sigma lie edges, flying pixels and dropouts, not noise
+    _CLIP_SIGMAS = 4.0
+
     def __init__(self, intrinsics: CameraIntrinsics, extrinsics: CameraExtrinsics, workspace: WorkspaceConfig,
-                 mask_threshold_m: float, config: HeightMapConfig | None = None):
-        if not (_finite(mask_threshold_m) and mask_threshold_m > 0.0):
-            raise PerceptionInputError(f"mask_threshold_m must be a finite number > 0, got {mask_threshold_m!r}")
+                 config: HeightMapConfig | None = None):
+        if config is not None and not isinstance(config, HeightMapConfig):
+            raise PerceptionInputError(f"config must be a HeightMapConfig or None, got {config!r} (the cloth "
+                                       "threshold is estimated per frame; HeightMapConfig.mask_threshold_m caps it)")
         self.intrinsics = intrinsics
         self.extrinsics = extrinsics
         self.workspace = workspace
-        self.mask_threshold_m = float(mask_threshold_m)
         self.config = config or HeightMapConfig()
         self._rows, self._cols = self._roi_window()
         # Table frame <- optical frame, folded into per-pixel rays once: point = origin + z * ray.
+        # The map pixel (u, v) is affine in the table point (table_to_pixel: a scale and an offset),
+        # so u, v and the height are each affine in the depth z: a + b z per depth pixel, float32.
         rotation_table_camera = workspace.table_rotation_in_base.T @ extrinsics.rotation
-        self._origin_table = workspace.base_to_table(extrinsics.position)
+        origin = workspace.base_to_table(extrinsics.position)
         rays = _pixel_rays(intrinsics).reshape(intrinsics.height, intrinsics.width, 3)[self._rows, self._cols]
-        self._rays_table = rays.reshape(-1, 3) @ rotation_table_camera.T
+        rays = rays.reshape(-1, 3) @ rotation_table_camera.T
+        uv_at_0 = workspace.table_to_pixel(np.broadcast_to(origin[:2], rays[:, :2].shape))
+        uv_per_m = workspace.table_to_pixel(origin[:2] + rays[:, :2]) - uv_at_0
+        self._u = (uv_at_0[:, 0].astype(np.float32), uv_per_m[:, 0].astype(np.float32))
+        self._v = (uv_at_0[:, 1].astype(np.float32), uv_per_m[:, 1].astype(np.float32))
+        self._h = (np.float32(origin[2]), rays[:, 2].astype(np.float32))
         self._shape = (workspace.image_size_px, workspace.image_size_px)
+        # the last frame's estimates, for diagnostics: raw-map noise sigma and cloth threshold (m)
+        self.last_noise_sigma_m = float("nan")
+        self.last_threshold_m = float("nan")
+
+    @property
+    def mask_threshold_m(self) -> float:
+        """Cloth in a clean height map (the cap of the per-frame threshold)."""
+        return self.config.mask_threshold_m
 
     def _roi_window(self) -> tuple[slice, slice]:
         """The rows and columns of the depth image that can see the ROI box (table to max_height_m).
@@ -376,34 +456,37 @@ class HeightMapper:
     def from_config(cls, kinect: KinectConfig, workspace: WorkspaceConfig,
                     extrinsics: CameraExtrinsics | None = None) -> "HeightMapper":
         """For the depth stream of camera.yaml; ``extrinsics`` overrides the configured mount."""
-        return cls(kinect.depth.intrinsics, extrinsics or kinect.mount.extrinsics, workspace,
-                   kinect.mask_threshold_m, kinect.height_map)
+        return cls(kinect.depth.intrinsics, extrinsics or kinect.mount.extrinsics, workspace, kinect.height_map)
 
-    def __call__(self, depth) -> HeightMapObservation:
-        z = depth_to_metres(depth, self.intrinsics)[self._rows, self._cols].reshape(-1, 1)
-        points = self._origin_table + self._rays_table * z  # NaN rows where there is no reading
-        uv = np.floor(self.workspace.table_to_pixel(points[:, :2]) + 0.5)
+    def _top_surface(self, depth) -> tuple[np.ndarray, np.ndarray]:
+        """The highest point per map pixel (float32 m, 0 where none) and where there was one."""
+        z = depth_to_metres(depth, self.intrinsics)[self._rows, self._cols].reshape(-1)
+        # the map pixel of each point (pixel centres at integers); NaN where there is no reading
+        columns = np.floor(self._u[0] + self._u[1] * z + np.float32(0.5))
+        rows = np.floor(self._v[0] + self._v[1] * z + np.float32(0.5))
+        heights = self._h[0] + self._h[1] * z
         size = self.workspace.image_size_px
         # NaN compares False, so pixels without a reading drop out here too
-        keep = (uv[:, 0] >= 0) & (uv[:, 0] < size) & (uv[:, 1] >= 0) & (uv[:, 1] < size) \
-            & (points[:, 2] <= self.config.max_height_m)
-        uv, heights = uv[keep].astype(np.int64), points[keep, 2].astype(np.float32)
-
+        keep = (columns >= 0) & (columns < size) & (rows >= 0) & (rows < size) & (heights <= self.config.max_height_m)
+        index = rows[keep].astype(np.intp) * size + columns[keep].astype(np.intp)
         height = np.full(size * size, -np.inf, dtype=np.float32)
-        np.maximum.at(height, uv[:, 1] * size + uv[:, 0], heights)
+        np.maximum.at(height, index, heights[keep])
         height = height.reshape(self._shape)
-        observed = np.isfinite(height)
-        if not observed.any():
+        measured = np.isfinite(height)
+        if not measured.any():
             raise PerceptionInputError(
                 f"no depth point falls inside the {self.workspace.roi_side_m} m workspace ROI below "
                 f"{self.config.max_height_m} m: check the extrinsics and the workspace pose")
-        height[~observed] = 0.0
+        height[~measured] = 0.0
+        return height, measured
 
-        # Grow readings into holes one ring per step, each hole taking its lowest observed
-        # 8-neighbour (a min filter, cv2.erode): a dropout amid a flat patch gets about its
-        # neighbours' height, and a hole in the occlusion shadow behind a raised object, which is
-        # hidden because something nearer the camera stands at another (x, y), gets the lower side
-        # instead of spreading the occluder's top (and its mask) over it.
+    def _fill_holes(self, height: np.ndarray, measured: np.ndarray) -> np.ndarray:
+        """Grow readings into holes one ring per step, each hole taking its lowest observed
+        8-neighbour (a min filter, cv2.erode): a dropout amid a flat patch gets about its
+        neighbours' height, and a hole in the occlusion shadow behind a raised object, which is
+        hidden because something nearer the camera stands at another (x, y), gets the lower side
+        instead of spreading the occluder's top (and its mask) over it. Returns ``observed``."""
+        observed = measured.copy()
         for _ in range(self.config.max_fill_px):
             lowest = cv2.erode(np.where(observed, height, np.inf).astype(np.float32), _NEIGHBOURS,
                                borderType=cv2.BORDER_REPLICATE)
@@ -411,12 +494,80 @@ class HeightMapper:
             if not holes.any():
                 break
             height[holes] = lowest[holes]
-            observed = observed | holes
+            observed |= holes
+        return observed
 
-        # A 3x3 median removes the salt-and-pepper of single noisy samples (a flat towel's ~8 mm
-        # top sits only ~2.5 sigma above the 5.5 mm threshold, so ~2 % of its pixels would drop out
-        # of the mask) while keeping the towel's edges where they are.
-        height = np.where(observed, cv2.medianBlur(height, 3), np.float32(0.0))
-        cloth = height > self.mask_threshold_m
-        height[~cloth] = 0.0
+    def _noise_sigma(self, raw: np.ndarray, filtered: np.ndarray, measured: np.ndarray) -> float:
+        """The raw map's noise sigma (m), from its residual to the filtered map where measured.
+
+        Sigma-clipped RMS: start from the plain RMS (inflated by edges and flying pixels), then
+        three times keep the residuals within 4 sigmas of 0 and take their RMS. Unlike the MAD it is
+        not stuck on the 1 mm steps of the depth readings (at sigma ~1 mm most residuals are 0 or
+        +-1 mm exactly, so their median absolute value jumps between the two).
+        """
+        residual = (raw - filtered)[measured]
+        squared = residual * residual
+        mean_square = float(squared.mean()) if squared.size else 0.0
+        for _ in range(3):
+            inside = squared <= (self._CLIP_SIGMAS ** 2) * mean_square
+            if not inside.any():
+                break
+            mean_square = float(squared[inside].mean())
+        return math.sqrt(mean_square)
+
+    def _hysteresis(self, filtered: np.ndarray, threshold: float) -> np.ndarray:
+        """Cloth: the pixels above ``threshold`` (seeds) and, 8-connected to them, those above the
+        low threshold (``grow_fraction`` of it, at least ``min_threshold_m``); a pixel that is no
+        seed, or lies within 2 px of the table (at or below the low threshold), counts only if it
+        stands above half of the highest cloth within 2 px.
+
+        Growing from seeds masks a layer too thin for every pixel to clear the seed threshold. The
+        half-height rule puts the outline where a step edge is, at half its height: next to a step
+        the median's window holds the step's top too, so the table pixel just outside it reads the
+        upper tail of the table's noise (~1 sigma high), and the flying pixels of a tall edge (a
+        50 mm box reads 6-12 mm beside it) would otherwise grow the mask outwards. It applies only
+        near the table, so the single layer beside a fold's second layer is not cut.
+        """
+        seeds = filtered > threshold
+        if not seeds.any():
+            return seeds
+        low = min(max(self.config.grow_fraction * threshold, self.config.min_threshold_m), threshold)
+        above = filtered > low
+        top = cv2.dilate(np.where(above, filtered, np.float32(0.0)), _EDGE_WINDOW)
+        near_table = cv2.dilate((~above).astype(np.uint8), _EDGE_WINDOW) > 0
+        candidates = above & ((filtered > np.float32(0.5) * top) | (seeds & ~near_table))
+        count, labels = cv2.connectedComponents(candidates.astype(np.uint8), connectivity=8)
+        keep = np.zeros(count, bool)
+        keep[labels[seeds]] = True
+        keep[0] = False
+        return keep[labels]
+
+    def _clean_mask(self, cloth: np.ndarray) -> np.ndarray:
+        mask = cv2.morphologyEx(cloth.astype(np.uint8), cv2.MORPH_OPEN, _NEIGHBOURS)
+        min_blob = self.config.min_blob_px
+        if min_blob <= 1:
+            return mask > 0
+        count, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        keep = stats[:, cv2.CC_STAT_AREA] >= min_blob
+        keep[0] = False  # label 0 is the background
+        cloth = keep[labels]
+        # holes: background components (4-connected, the complement of 8-connected cloth) too small to be table
+        count, labels, stats, _ = cv2.connectedComponentsWithStats((~cloth).astype(np.uint8), connectivity=4)
+        small = stats[:, cv2.CC_STAT_AREA] < min_blob
+        small[0] = False  # label 0 is the cloth here
+        return cloth | small[labels]
+
+    def __call__(self, depth) -> HeightMapObservation:
+        raw, measured = self._top_surface(depth)
+        observed = self._fill_holes(raw, measured)
+        k = self.config.median_px
+        filtered = cv2.medianBlur(raw, k) if k > 1 else raw.copy()
+        filtered[~observed] = 0.0
+        sigma = self._noise_sigma(raw, filtered, measured)
+        threshold = min(max(self.config.noise_sigmas * self.MEDIAN_NOISE_RATIO[k] * sigma, self.config.min_threshold_m),
+                        self.config.mask_threshold_m)
+        self.last_noise_sigma_m, self.last_threshold_m = sigma, threshold
+        cloth = self._clean_mask(self._hysteresis(filtered, threshold))
+        # a filled hole in the cloth may hold a table reading a little below 0: heights are >= 0
+        height = np.where(cloth, np.maximum(filtered, np.float32(0.0)), np.float32(0.0))
         return HeightMapObservation(height=height, mask=cloth.astype(np.uint8) * 255, observed=observed)

@@ -3,9 +3,10 @@
 Subscribes ``/kinect2/sd/image_depth_rect`` (16UC1 mm, or 32FC1 m) and its ``camera_info``;
 publishes ``/defnet/observation`` (32FC1 height map, metres above the table, over the workspace
 ROI) and ``/defnet/observation_mask`` (mono8 0/255) with the depth frame's stamp. The height map is
-made by defnet_core.perception.HeightMapper, the same code for the simulated and the real Kinect;
-the camera pose comes from config/camera.yaml (there is no tf2 on PyPI). Stale or malformed frames
-are dropped with a throttled warning that says why.
+made by defnet_core.perception.HeightMapper, the same code for the simulated and the real Kinect
+(median-filtered; the cloth threshold is estimated from each frame's own noise, so nothing here
+needs the sensor's sigma); the camera pose comes from config/camera.yaml (there is no tf2 on
+PyPI). Stale or malformed frames are dropped with a throttled warning that says why.
 """
 
 from __future__ import annotations
@@ -53,8 +54,7 @@ class KinectIngest(Node):
             self.drop("camera_info", f"malformed camera_info: {exc}")
             return
         if intrinsics != self.mapper.intrinsics:
-            self.mapper = HeightMapper(intrinsics, self.mapper.extrinsics, self.workspace,
-                                       self.kinect.mask_threshold_m, self.kinect.height_map)
+            self.mapper = HeightMapper(intrinsics, self.mapper.extrinsics, self.workspace, self.kinect.height_map)
             self.get_logger().info(f"using the intrinsics of camera_info: {intrinsics}")
 
     def on_depth(self, msg: Image) -> None:

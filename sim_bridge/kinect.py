@@ -22,7 +22,9 @@ MuJoCo facts this relies on (mujoco 4.0.1, checked by test/sim_bridge/test_kinec
 from __future__ import annotations
 
 import dataclasses
+import numbers
 
+import cv2
 import mujoco
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -78,20 +80,57 @@ def apply_depth_noise(depth_m: np.ndarray, noise: DepthNoiseModel, rng: np.rando
     """Ideal z-depth (metres) -> a Kinect-like uint16 millimetre image.
 
     Gaussian noise along the axis, rounding to the quantisation step, 0 outside the working range
-    (judged on the true depth, as the sensor's range gate is) and 0 at a random ``missing_fraction``
-    of pixels. The draws come from ``rng`` in a fixed order, so a seeded generator repeats frames.
+    (judged on the true depth, as the sensor's range gate is), 0 at a random ``missing_fraction``
+    of pixels, and flying pixels at depth edges (:func:`flying_pixel_depth`). The draws come from
+    ``rng`` in a fixed order (noise, dropouts, then the flying pixels' draws), so a seeded generator
+    repeats frames, and with ``flying_pixel_fraction`` 0 the frames are those of the model without
+    flying pixels.
     """
     depth_m = np.asarray(depth_m, dtype=np.float32)
-    # in units of the quantisation step, float32 (exact to ~1e-4 mm at 4.5 m)
-    noisy_steps = depth_m * np.float32(1000.0 / noise.quantisation_mm)
-    noisy_steps += np.float32(noise.sigma_mm / noise.quantisation_mm) * rng.standard_normal(
-        depth_m.shape, dtype=np.float32)
-    noisy_mm = np.rint(noisy_steps) * np.float32(noise.quantisation_mm)
+    gaussian = rng.standard_normal(depth_m.shape, dtype=np.float32)
     missing = rng.random(depth_m.shape, dtype=np.float32) < noise.missing_fraction
     out_of_range = (depth_m < noise.min_range_m) | (depth_m > noise.max_range_m)
+    seen = flying_pixel_depth(depth_m, noise, rng, in_range=~out_of_range)
+    # in units of the quantisation step, float32 (exact to ~1e-4 mm at 4.5 m)
+    noisy_steps = seen * np.float32(1000.0 / noise.quantisation_mm)
+    noisy_steps += np.float32(noise.sigma_mm / noise.quantisation_mm) * gaussian
+    noisy_mm = np.rint(noisy_steps) * np.float32(noise.quantisation_mm)
     depth_mm = np.clip(np.rint(noisy_mm), 0, np.iinfo(np.uint16).max).astype(np.uint16)
     depth_mm[missing | out_of_range] = 0
     return depth_mm
+
+
+_EDGE_WINDOW = np.ones((3, 3), np.uint8)  # "within one pixel of the edge": the 8-neighbourhood
+
+
+def flying_pixel_depth(depth_m: np.ndarray, noise: DepthNoiseModel, rng: np.random.Generator,
+                       in_range: np.ndarray | None = None) -> np.ndarray:
+    """Ideal z-depth with the Kinect's flying pixels: float32 metres, same shape.
+
+    A time-of-flight pixel whose footprint (blurred by the lens) straddles a depth edge receives
+    light from both surfaces and reports a phase, hence a depth, between them. Modelled simply: a
+    pixel whose 3x3 neighbourhood spans more than ``flying_pixel_min_step_mm`` (the nearest and
+    farthest ideal depth around it, both in range) reads, with probability
+    ``flying_pixel_fraction``, ``near + w (far - near)`` with ``w`` uniform in [0, 1]. Pixels away
+    from edges are untouched, so a flying pixel always lies between the two sides of its edge.
+    Draws: one uniform per edge pixel for the choice, then one per flying pixel for ``w``.
+    """
+    depth_m = np.asarray(depth_m, dtype=np.float32)
+    if noise.flying_pixel_fraction <= 0.0:
+        return depth_m
+    near = cv2.erode(depth_m, _EDGE_WINDOW, borderType=cv2.BORDER_REPLICATE)
+    far = cv2.dilate(depth_m, _EDGE_WINDOW, borderType=cv2.BORDER_REPLICATE)
+    edge = (far - near) > np.float32(noise.flying_pixel_min_step_mm / 1000.0)
+    if in_range is not None:
+        # a neighbour without a return (out of range, the far plane) mixes no light in
+        edge &= cv2.erode(in_range.astype(np.uint8), _EDGE_WINDOW, borderType=cv2.BORDER_REPLICATE) > 0
+    rows, cols = np.nonzero(edge)
+    flying = rng.random(rows.size) < noise.flying_pixel_fraction
+    rows, cols = rows[flying], cols[flying]
+    weight = rng.random(rows.size, dtype=np.float32)
+    out = depth_m.copy()
+    out[rows, cols] = near[rows, cols] + weight * (far[rows, cols] - near[rows, cols])
+    return out
 
 
 def _camera_id(model: mujoco.MjModel, camera_name: str) -> int:
@@ -124,8 +163,9 @@ class SimKinect:
 
     Needs an OpenGL context (``MUJOCO_GL=egl`` headless). The model's offscreen buffer is enlarged
     to the colour stream's size if it is smaller (a visual-only setting, read when a renderer is
-    made). Depth noise is drawn from a generator seeded by ``config.noise.seed``: two SimKinects
-    with the same seed over the same states give identical frames.
+    made). Depth noise (:func:`apply_depth_noise`: Gaussian, quantisation, dropouts, flying pixels)
+    is drawn from a generator seeded by ``config.noise.seed``: two SimKinects with the same seed
+    over the same states give identical frames.
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, camera_name: str = "kinect",
@@ -146,11 +186,22 @@ class SimKinect:
         for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
             self._color_renderer.scene.flags[flag] = False
         self._rng = np.random.default_rng(self.config.noise.seed)
+        self._configured_sigma_mm = self.config.noise.sigma_mm
 
-    def reseed(self, seed: int) -> None:
+    def reseed(self, seed: int, sigma_mm: float | None = None) -> None:
         """Restart the depth noise from ``seed`` (e.g. one seed per episode, so a resumed data
-        generation run draws the same noise for an episode whatever ran before it)."""
-        noise = dataclasses.replace(self.config.noise, seed=seed)  # validated like camera.yaml's
+        generation run draws the same noise for an episode whatever ran before it), with Gaussian
+        noise ``sigma_mm`` from now on (None: the sigma of the config this SimKinect was made with,
+        camera.yaml's by default, whatever an earlier call set).
+
+        The height mapper does not need to be told: it estimates each frame's noise itself.
+        """
+        if sigma_mm is None:
+            sigma_mm = self._configured_sigma_mm
+        elif isinstance(sigma_mm, numbers.Real) and not isinstance(sigma_mm, bool):
+            sigma_mm = float(sigma_mm)  # a numpy draw; anything else is refused by DepthNoiseModel
+        # validated like camera.yaml's
+        noise = dataclasses.replace(self.config.noise, seed=seed, sigma_mm=sigma_mm)
         self.config = dataclasses.replace(self.config, noise=noise)
         self._rng = np.random.default_rng(seed)
 

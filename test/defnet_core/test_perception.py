@@ -1,10 +1,14 @@
 import dataclasses
+import math
 
+import cv2
 import numpy as np
 import pytest
+from scipy.spatial import ConvexHull
 from scipy.spatial.transform import Rotation
 
 from defnet_core.config import ConfigError, from_dict
+from defnet_core.metrics import mask_iou
 from defnet_core.perception import (CameraExtrinsics, CameraIntrinsics, DepthNoiseModel, HeightMapConfig,
                                     HeightMapper, KinectConfig, PerceptionInputError, base_to_pixel, depth_to_metres,
                                     depth_to_points, pixel_to_base)
@@ -40,8 +44,10 @@ def test_shipped_camera_yaml():
     T = kinect.mount.extrinsics.T_base_camera
     np.testing.assert_allclose(T[:3, 3], np.add(workspace.table_origin_in_base, [0.0, 0.0, 0.9]))
     np.testing.assert_allclose(T[:3, 2], [0.0, 0.0, -1.0], atol=1e-12)
-    # default mask threshold: 5 sigma + half a step = 5 * 1 + 0.5 mm
-    assert kinect.mask_threshold_m == pytest.approx(0.0055)
+    # cloth in a clean height map (bare goal arrays, decoded sub-goals): above 5.5 mm; the mapper's
+    # own threshold is estimated per frame and capped there
+    assert kinect.mask_threshold_m == pytest.approx(0.0055) == kinect.height_map.mask_threshold_m
+    assert kinect.noise.flying_pixel_fraction > 0.0  # the simulated Kinect has flying pixels by default
 
 
 def test_intrinsics_from_camera_info_and_projection_round_trip():
@@ -79,14 +85,16 @@ def test_flat_plane_reads_its_height_everywhere(yaw, tilt_deg):
     workspace = WorkspaceConfig(table_origin_in_base=(0.4, 0.1, 0.05), table_yaw_in_base=yaw)
     rotation = Rotation.from_euler("y", tilt_deg, degrees=True) * Rotation.from_quat(LOOK_DOWN_XYZW)
     extrinsics = CameraExtrinsics.from_position_quaternion([0.4, 0.1, 0.95], rotation.as_quat())
-    mapper = HeightMapper(KINECT_SD, extrinsics, workspace, mask_threshold_m=0.0055)
+    mapper = HeightMapper(KINECT_SD, extrinsics, workspace)
     cloth = mapper(plane_depth_m(KINECT_SD, extrinsics, workspace, 0.012))
     assert cloth.height.shape == (200, 200) and cloth.height.dtype == np.float32
     assert cloth.observed.all()
     np.testing.assert_allclose(cloth.height, 0.012, atol=1e-6)
     assert cloth.mask.dtype == np.uint8 and np.all(cloth.mask == 255)
-    # below the cloth threshold the table reads 0 and nothing is cloth
-    table = mapper(plane_depth_m(KINECT_SD, extrinsics, workspace, 0.003))
+    # noise-free depth: the frame's noise estimate is 0 and the threshold its 2 mm floor
+    # (min_threshold_m); a plane below it is table, reads 0 and nothing is cloth
+    assert mapper.last_noise_sigma_m == pytest.approx(0.0, abs=1e-6) and mapper.last_threshold_m == 0.002
+    table = mapper(plane_depth_m(KINECT_SD, extrinsics, workspace, 0.0015))
     assert np.all(table.height == 0.0) and np.all(table.mask == 0)
 
 
@@ -101,7 +109,7 @@ def test_step_edge_lands_on_the_predicted_pixel():
     x_table = (u - KINECT_SD.cx) / KINECT_SD.fx * 0.9
     raised = x_table * (0.88 / 0.9) > 0.05
     depth[raised] = 0.88
-    observation = HeightMapper(KINECT_SD, extrinsics, workspace, mask_threshold_m=0.0055)(depth)
+    observation = HeightMapper(KINECT_SD, extrinsics, workspace)(depth)
     # x = 0.05 is the edge between pixels 119 and 120 (centres at 119 and 120)
     assert workspace.table_to_pixel([0.05, 0.0])[0] == pytest.approx(119.5)
     for row in (0, 100, 199):
@@ -118,7 +126,7 @@ def test_missing_pixels_are_filled_and_far_gaps_stay_unobserved():
     rng = np.random.default_rng(0)
     depth[rng.random(depth.shape) < 0.3] = 0.0        # 30 % of readings lost, scattered
     depth[:, 300:330] = np.nan                        # an 11 mm wide strip lost entirely at 0.9 m
-    mapper = HeightMapper(KINECT_SD, extrinsics, workspace, 0.0055, HeightMapConfig(max_fill_px=2))
+    mapper = HeightMapper(KINECT_SD, extrinsics, workspace, HeightMapConfig(max_fill_px=2))
     observation = mapper(depth)
     unobserved = ~observation.observed
     # the strip is ~30 px * 2.46 mm = 74 mm = ~30 map columns wide; only its 2-px borders get filled
@@ -127,7 +135,7 @@ def test_missing_pixels_are_filled_and_far_gaps_stay_unobserved():
     assert not unobserved[:, :columns.min() - 1].any() and not unobserved[:, columns.max() + 2:].any()
     np.testing.assert_allclose(observation.height[observation.observed], 0.01, atol=1e-5)
     assert np.all(observation.height[unobserved] == 0.0) and np.all(observation.mask[unobserved] == 0)
-    without_fill = HeightMapper(KINECT_SD, extrinsics, workspace, 0.0055, HeightMapConfig(max_fill_px=0))(depth)
+    without_fill = HeightMapper(KINECT_SD, extrinsics, workspace, HeightMapConfig(max_fill_px=0))(depth)
     assert (~without_fill.observed).sum() > unobserved.sum()
 
 
@@ -136,7 +144,7 @@ def test_points_above_max_height_are_dropped():
     extrinsics = CameraExtrinsics.from_position_quaternion([0.45, 0.0, 0.9], LOOK_DOWN_XYZW)
     depth = plane_depth_m(KINECT_SD, extrinsics, workspace, 0.0)
     depth[200:215, 250:265] = 0.5  # something 0.4 m above the table: the gripper
-    observation = HeightMapper(KINECT_SD, extrinsics, workspace, 0.0055, HeightMapConfig(max_height_m=0.25))(depth)
+    observation = HeightMapper(KINECT_SD, extrinsics, workspace, HeightMapConfig(max_height_m=0.25))(depth)
     assert observation.height.max() == 0.0 and not observation.mask.any()
 
 
@@ -146,7 +154,7 @@ def test_uint16_and_float_depth_agree():
     depth_mm = np.full((424, 512), 880, np.uint16)
     depth_mm[::5] = 0
     depth_m = depth_mm.astype(np.float64) / 1000.0
-    mapper = HeightMapper(KINECT_SD, extrinsics, workspace, 0.0055)
+    mapper = HeightMapper(KINECT_SD, extrinsics, workspace)
     a, b = mapper(depth_mm), mapper(depth_m)
     np.testing.assert_allclose(a.height, b.height, atol=1e-6)
     np.testing.assert_array_equal(a.mask, b.mask)
@@ -173,7 +181,7 @@ def test_bad_depth_images_name_the_value():
 def test_camera_looking_away_from_the_roi_is_an_error():
     workspace = WorkspaceConfig()
     looking_up = CameraExtrinsics.from_position_quaternion([0.45, 0.0, 0.9], [0.0, 0.0, 0.0, 1.0])
-    mapper = HeightMapper(KINECT_SD, looking_up, workspace, 0.0055)
+    mapper = HeightMapper(KINECT_SD, looking_up, workspace)
     with pytest.raises(PerceptionInputError, match="no depth point falls inside the 0.5 m workspace ROI"):
         mapper(np.full((424, 512), 900, np.uint16))
 
@@ -201,8 +209,15 @@ def test_bad_camera_models_name_the_field():
         DepthNoiseModel(sigma_mm=-1.0)
     with pytest.raises(ConfigError, match="missing_fraction"):
         DepthNoiseModel(missing_fraction=1.0)
-    with pytest.raises(PerceptionInputError, match="mask_threshold_m must be a finite number > 0, got nan"):
-        HeightMapper(KINECT_SD, CameraExtrinsics(np.eye(4)), WorkspaceConfig(), float("nan"))
+    with pytest.raises(ConfigError, match="flying_pixel_fraction must be in \\[0, 1\\], got 1.5"):
+        DepthNoiseModel(flying_pixel_fraction=1.5)
+    with pytest.raises(ConfigError, match="median_px must be 1, 3 or 5, got 7"):
+        HeightMapConfig(median_px=7)
+    with pytest.raises(ConfigError, match=r"min_threshold_m must be in \(0, mask_threshold_m = 0.0055\] m, got 0.01"):
+        HeightMapConfig(min_threshold_m=0.01)
+    # the threshold is no constructor argument: it is estimated per frame
+    with pytest.raises(PerceptionInputError, match="config must be a HeightMapConfig or None, got 0.0055"):
+        HeightMapper(KINECT_SD, CameraExtrinsics(np.eye(4)), WorkspaceConfig(), 0.0055)
 
 
 def test_camera_yaml_typos_and_bad_values_name_the_key():
@@ -225,11 +240,137 @@ def test_camera_yaml_typos_and_bad_values_name_the_key():
 
 
 def test_a_flat_towel_under_sensor_noise_is_masked_whole():
-    # a towel's top ~7.5 mm above the table is only 2 sigma of 1 mm noise above the 5.5 mm threshold:
-    # without the median filter ~2 % of its pixels fall out of the mask, with it none should
+    # a towel's top 7.5 mm above the table under 1 mm of Gaussian depth noise: the 5x5 median leaves
+    # ~0.3 mm of it, the threshold is the 2 mm floor, so no pixel of the (everywhere) towel drops out
     workspace = WorkspaceConfig()
     extrinsics = CameraExtrinsics.from_position_quaternion([0.45, 0.0, 0.9], LOOK_DOWN_XYZW)
     depth_m = plane_depth_m(KINECT_SD, extrinsics, workspace, 0.0075)
     noisy = depth_m + np.random.default_rng(1).normal(0.0, 0.001, depth_m.shape)
-    observation = HeightMapper(KINECT_SD, extrinsics, workspace, 0.0055)(noisy)
+    observation = HeightMapper(KINECT_SD, extrinsics, workspace)(noisy)
     assert np.count_nonzero(observation.mask) >= 0.999 * observation.mask.size
+
+
+# --- the observation under 1-3 mm of depth noise and flying pixels ---------------------------------
+def raised_square_depth(extrinsics, workspace, layer_m, half_side_m=0.15):
+    """Exact z-depth of the table with a square of side 2 half_side_m, ``layer_m`` thick, at its
+    centre (a towel of that thickness; no side walls): each ray meets the top or the table."""
+    table = plane_depth_m(KINECT_SD, extrinsics, workspace, 0.0)
+    top = plane_depth_m(KINECT_SD, extrinsics, workspace, layer_m)
+    v, u = np.mgrid[0:KINECT_SD.height, 0:KINECT_SD.width]
+    x = (u - KINECT_SD.cx) / KINECT_SD.fx * top  # optical x = table x, optical y = -table y here
+    y = (v - KINECT_SD.cy) / KINECT_SD.fy * top
+    on_top = (np.abs(x) < half_side_m) & (np.abs(y) < half_side_m)
+    return np.where(on_top, top, table).astype(np.float32)
+
+
+def square_footprint(workspace, half_side_m=0.15):
+    uv = np.stack(np.meshgrid(np.arange(200), np.arange(200)), axis=-1).astype(float)
+    xy = workspace.pixel_to_table(uv)
+    return np.all(np.abs(xy) < half_side_m, axis=-1)
+
+
+@pytest.mark.parametrize("sigma_mm, layer_mm", [(1.0, 4.0), (2.0, 4.0), (3.0, 5.0)])
+def test_smallest_layer_resolved_at_each_noise_level(sigma_mm, layer_mm):
+    """The thinnest layer masked with IoU >= 0.95 (the HeightMapper docstring's figures): a 0.3 m
+    square of that thickness under sigma_mm of depth noise, with flying pixels along its edges."""
+    from sim_bridge.kinect import apply_depth_noise
+
+    workspace = WorkspaceConfig()
+    extrinsics = CameraExtrinsics.from_position_quaternion([0.45, 0.0, 0.9], LOOK_DOWN_XYZW)
+    depth = raised_square_depth(extrinsics, workspace, layer_mm / 1000)
+    noise = DepthNoiseModel(sigma_mm=sigma_mm, flying_pixel_fraction=0.5)
+    mapper = HeightMapper(KINECT_SD, extrinsics, workspace)
+    truth = square_footprint(workspace)
+    assert truth.sum() == 120 * 120  # 0.3 m of 2.5 mm pixels
+    for seed in range(3):
+        observation = mapper(apply_depth_noise(depth, noise, np.random.default_rng(seed)))
+        assert mask_iou(observation.mask, truth) >= 0.95
+
+
+TRUE_MAP = HeightMapConfig(median_px=1, min_threshold_m=1e-4, min_blob_px=0)  # every reading, unfiltered
+LAYER_M = 0.0075  # one towel layer as the simulated Kinect sees it (the flat towel's top, checked below)
+
+
+def true_height(cell) -> np.ndarray:
+    """The cell's height map from its noise-free depth render, unfiltered: the truth to compare with."""
+    mapper = HeightMapper.from_config(dataclasses.replace(cell.kinect_config, height_map=TRUE_MAP), cell.workspace)
+    return mapper(cell.kinect.render_depth_metres()).height
+
+
+def grown(mask, px):
+    return cv2.dilate(mask.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+def shrunk(mask, px):
+    return cv2.erode(mask.astype(np.uint8), np.ones((2 * px + 1, 2 * px + 1), np.uint8)) > 0
+
+
+@pytest.fixture(scope="module")
+def flat_cell():
+    from sim_bridge.cell import SimCell, nominal_config
+    from sim_bridge.oracle import sim_config_for
+
+    cell = SimCell(nominal_config(sim_config_for(13)), seed=0)
+    yield cell
+    cell.close()
+
+
+@pytest.fixture(scope="module")
+def corner_folded_cell():
+    """The nominal towel with one corner folded onto its centre (goals.yaml corner_in), and the
+    towel's side before the fold."""
+    from sim_bridge.cell import SimCell, nominal_config
+    from sim_bridge.goals import GoalLibrary
+    from sim_bridge.oracle import fold_action, sim_config_for
+
+    cell = SimCell(nominal_config(sim_config_for(13)), seed=0)
+    side_m = float(np.ptp(cell.particles()[:, 0]))
+    (fold,) = GoalLibrary.load().get("corner_in").folds
+    cell.execute(*fold_action(cell.sim, fold))
+    yield cell, side_m
+    cell.close()
+
+
+@pytest.mark.parametrize("sigma_mm", [1.0, 2.0, 3.0])
+def test_flat_towel_on_the_simulated_cell_survives_1_to_3_mm_of_noise(flat_cell, sigma_mm):
+    truth = true_height(flat_cell)
+    footprint = truth > 0.001
+    # the towel covers the area its vertices span (the nominal 0.325 m towel: 130 x 130 pixels of
+    # 2.5 mm), one layer thick
+    area_px = ConvexHull(flat_cell.particles()[:, :2]).volume / 0.0025 ** 2  # a 2-D hull's volume is its area
+    assert footprint.sum() == pytest.approx(area_px, rel=0.03)
+    assert np.median(truth[footprint]) == pytest.approx(LAYER_M, abs=5e-4)
+    assert flat_cell.kinect.config.noise.flying_pixel_fraction == 0.5  # camera.yaml's flying pixels are on
+    flat_cell.kinect.reseed(7, sigma_mm=sigma_mm)  # camera.yaml says 1 mm: the mapper is not told
+    observation = flat_cell.observe()
+    assert mask_iou(observation.mask, footprint) >= 0.95
+    assert not observation.mask[~grown(footprint, 2)].any()  # nothing but the towel
+    # heights: the median absolute error over the true footprint (a pixel missing from the mask
+    # counts with its whole 7.5 mm)
+    assert np.median(np.abs(observation.height - truth)[footprint]) <= 0.002
+    # the mapper found the noise itself: the raw map's per-pixel sigma is the depth's, with the
+    # 1 mm rounding's 1/sqrt(12) mm added in quadrature
+    expected_sigma = math.hypot(sigma_mm, 1.0 / math.sqrt(12.0)) / 1000.0
+    assert flat_cell.height_mapper.last_noise_sigma_m == pytest.approx(expected_sigma, rel=0.1)
+    # threshold: 5 sigmas of the filtered map's noise (0.31 of the raw's), at least 2 mm
+    assert flat_cell.height_mapper.last_threshold_m == pytest.approx(max(5 * 0.31 * expected_sigma, 0.002), rel=0.1)
+
+
+@pytest.mark.parametrize("sigma_mm", [1.0, 3.0])
+def test_a_folded_corner_reads_as_two_layers(corner_folded_cell, sigma_mm):
+    cell, side_m = corner_folded_cell
+    truth = true_height(cell)
+    # away from the fold's rounded edge (2 px in): one layer, and two where the corner lies on the towel
+    one = shrunk((truth > 0.5 * LAYER_M) & (truth < 1.5 * LAYER_M), 2)
+    two = shrunk((truth > 1.5 * LAYER_M) & (truth < 2.5 * LAYER_M), 2)
+    # the folded corner is a right triangle with legs of half the side (65 px for the nominal
+    # 0.325 m towel: 2112 px), less its rounded rim
+    legs_px = side_m / 2 / 0.0025
+    assert 0.5 * legs_px ** 2 / 2 < two.sum() < legs_px ** 2 / 2 and one.sum() > 4 * two.sum()
+    cell.kinect.reseed(11, sigma_mm=sigma_mm)
+    observation = cell.observe()
+    layers = np.rint(observation.height / LAYER_M)
+    assert np.mean(layers[one] == 1) >= 0.99 and np.mean(layers[two] == 2) >= 0.99
+    # the step between them is one layer
+    step = np.median(observation.height[two]) - np.median(observation.height[one])
+    assert step == pytest.approx(LAYER_M, abs=1e-3)

@@ -7,6 +7,7 @@ import pytest
 import rclpy
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
+from scipy.spatial import ConvexHull
 from sensor_msgs.msg import Image
 
 from defnet_core.perception import HeightMapper, KinectConfig
@@ -52,7 +53,17 @@ def depth_frame():
         cell.close()
 
 
-def test_depth_becomes_the_observation(ros, depth_frame):
+@pytest.fixture(scope="module")
+def towel_px():
+    """Pixels of the flat towel of depth_frame: the area its vertices span, in 2.5 mm pixels."""
+    cell = SimCell(sim_config_for(9), seed=0)
+    try:
+        return ConvexHull(cell.particles()[:, :2]).volume / 0.0025 ** 2  # a 2-D hull's volume is its area
+    finally:
+        cell.close()
+
+
+def test_depth_becomes_the_observation(ros, depth_frame, towel_px):
     ingest, peer, executor, depth_pub, received = ros
     assert spin_until(executor, lambda: depth_pub.get_subscription_count() > 0)
     msg = numpy_to_image(depth_frame, "16UC1")
@@ -65,8 +76,8 @@ def test_depth_becomes_the_observation(ros, depth_frame):
     expected = HeightMapper.from_config(KinectConfig.load(), WorkspaceConfig.load())(depth_frame)
     np.testing.assert_array_equal(observation, expected.height)
     np.testing.assert_array_equal(mask, expected.mask)
-    # the 0.30 m towel covers ~120 x 120 of the 2.5 mm pixels
-    assert 12_000 < np.count_nonzero(mask) < 16_000
+    # the towel covers its area in 2.5 mm pixels (the nominal 0.325 m towel: 130 x 130)
+    assert np.count_nonzero(mask) == pytest.approx(towel_px, rel=0.1)
     assert received["observation"][-1].header.stamp == msg.header.stamp
 
 

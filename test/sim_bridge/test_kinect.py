@@ -3,6 +3,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+import cv2  # noqa: E402
 import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
@@ -141,7 +142,9 @@ def test_perception_round_trip_boxes_land_where_the_workspace_predicts():
         assert abs(cols.min() - 5) <= 1 and abs(cols.max() - 5 - (col1 - col0)) <= 1
         top = observation.height[row0 + 1:row1, col0 + 1:col1]
         assert np.median(top) == pytest.approx(2 * box[4], abs=2e-3)
-        assert np.all(np.abs(top - 2 * box[4]) < 5e-3)
+        # 2 px in from the edges every pixel reads the top: the 5x5 median's window there holds no
+        # table; 1 px in, a corner's holds 9 table pixels and the flying pixels of both edges
+        assert np.all(np.abs(top[1:-1, 1:-1] - 2 * box[4]) < 5e-3)
     assert mask_iou(observation.mask, expected) > 0.9
     # nothing but the boxes is cloth: the table's noise stays under the threshold
     grown = np.zeros_like(expected)
@@ -199,6 +202,83 @@ def test_noise_model_statistics():
     # Gaussian sigma 2 mm plus uniform rounding over a 2 mm step: sqrt(4 + 4 / 12) = 2.08 mm
     assert error.std() == pytest.approx(np.sqrt(4 + 4 / 12), rel=0.03)
     np.testing.assert_array_equal(depth, apply_depth_noise(ideal, noise, np.random.default_rng(0)))
+
+
+def step_depth(step_m=0.02, columns=(200, 400)):
+    """A 0.9 m plane with a raised band (``step_m`` nearer) over ``columns``: two vertical depth edges."""
+    ideal = np.full((40, 500), 0.9, np.float32)
+    ideal[:, columns[0]:columns[1]] = 0.9 - step_m
+    return ideal
+
+
+QUIET = DepthNoiseModel(sigma_mm=0.0, missing_fraction=0.0, flying_pixel_fraction=0.5)
+
+
+def test_flying_pixels_lie_between_the_two_sides_of_an_edge_only():
+    depth = apply_depth_noise(step_depth(), QUIET, np.random.default_rng(0)).astype(int)
+    # away from the edges every reading is exact (no Gaussian noise here): 900 or 880 mm
+    edge_columns = [199, 200, 399, 400]  # within one pixel of an edge: the 3x3 neighbourhood spans it
+    rest = np.delete(depth, edge_columns, axis=1)
+    assert set(np.unique(rest)) == {880, 900}
+    # at the edges a pixel reads either side or, with probability 0.5, a uniform mix of them
+    at_edges = depth[:, edge_columns]
+    assert at_edges.min() >= 880 and at_edges.max() <= 900
+    between = (at_edges > 880) & (at_edges < 900)
+    # P(strictly between) = 0.5 x P(the mix does not round to 880 or 900) = 0.5 x 19/20 = 0.475
+    assert between.mean() == pytest.approx(0.475, abs=0.06)  # 160 edge pixels: sd 0.04
+    assert len(np.unique(at_edges[between])) > 10  # spread over the step, not one value
+
+
+def test_flying_pixels_need_a_step_above_the_threshold_and_can_be_off():
+    # a 3 mm step is under flying_pixel_min_step_mm (5 mm): no pixel changes
+    small = apply_depth_noise(step_depth(0.003), QUIET, np.random.default_rng(0))
+    np.testing.assert_array_equal(small, np.rint(step_depth(0.003) * 1000).astype(np.uint16))
+    # fraction 0: no flying pixels, and no draws for them, so the frames are the plain noise model's
+    noisy = dataclasses.replace(QUIET, sigma_mm=2.0, missing_fraction=0.01)
+    off = dataclasses.replace(noisy, flying_pixel_fraction=0.0)
+    on = apply_depth_noise(step_depth(), noisy, np.random.default_rng(5))
+    plain = apply_depth_noise(step_depth(), off, np.random.default_rng(5))
+    differs = np.flatnonzero((on != plain).any(axis=0))
+    assert set(differs) <= {199, 200, 399, 400} and len(differs) == 4
+    # the same generator state gives the same flying pixels
+    np.testing.assert_array_equal(on, apply_depth_noise(step_depth(), noisy, np.random.default_rng(5)))
+
+
+def test_flying_pixels_in_the_rendered_scene_sit_at_the_box_edges(noiseless):
+    ideal = noiseless.render_depth_metres()
+    config = noiseless.config
+    flying = dataclasses.replace(config.noise, flying_pixel_fraction=1.0)  # every edge pixel mixes
+    depth = apply_depth_noise(ideal, flying, np.random.default_rng(0)).astype(float) / 1000.0
+    changed = np.abs(depth - np.rint(ideal * 1000) / 1000) > 0.0015
+    assert changed.sum() > 100
+    window = np.ones((3, 3), np.uint8)
+    near, far = cv2.erode(ideal, window), cv2.dilate(ideal, window)
+    # every changed pixel has a depth edge of more than 5 mm next to it and reads inside its span
+    assert np.all(far[changed] - near[changed] > 0.005)
+    assert np.all((depth[changed] >= near[changed] - 6e-4) & (depth[changed] <= far[changed] + 6e-4))
+
+
+def test_reseed_sets_the_noise_sigma_per_episode():
+    config = KinectConfig.load()
+    model, data = scene(config)
+    table = (slice(0, 40), slice(0, 100))  # a corner of the image: table only
+    with SimKinect(model, data, config=config) as kinect:
+        kinect.reseed(3, sigma_mm=3.0)
+        assert kinect.config.noise.sigma_mm == 3.0 and kinect.config.noise.seed == 3
+        loud = kinect.render_depth()[table].astype(float)
+        # Gaussian 3 mm and the 1 mm rounding: sqrt(9 + 1 / 12) = 3.01 mm (0 = a dropout, no reading)
+        assert loud[loud > 0].std() == pytest.approx(3.01, rel=0.1)
+        kinect.reseed(3, sigma_mm=np.float64(2.0))  # a numpy draw is fine
+        assert kinect.config.noise.sigma_mm == 2.0
+        kinect.reseed(3)  # None: back to camera.yaml's sigma
+        assert kinect.config.noise.sigma_mm == config.noise.sigma_mm == 1.0
+        seed_3 = dataclasses.replace(config, noise=dataclasses.replace(config.noise, seed=3))
+        with SimKinect(model, data, config=seed_3) as fresh:
+            np.testing.assert_array_equal(kinect.render_depth(), fresh.render_depth())
+        with pytest.raises(ValueError, match=r"sigma_mm must be in \[0, 50\] mm, got -1"):
+            kinect.reseed(3, sigma_mm=-1.0)
+        with pytest.raises(ValueError, match="sigma_mm must be in"):
+            kinect.reseed(3, sigma_mm="2")
 
 
 def test_unknown_camera_and_unforwarded_data_are_errors():
