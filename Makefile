@@ -25,22 +25,19 @@ test: $(STAMP)
 
 install: $(STAMP)
 
-# Retrain the shipped default model from scratch (models/default/README.md): the same 108 seeded
-# shards of episodes from both generators, every part with config/train.yaml on the first, then the
-# roadmap built on the second (keep_folds_visible: config/generation_sim_v5.yaml), the held-out
-# figures on the second's validation episodes (the same episodes as the first's). Hours on 2 CPU cores.
-MODEL_DATA   ?= data/sim_v2
-ROADMAP_DATA ?= data/sim_v5
+# Retrain the shipped default model from scratch (models/default/README.md): 120 seeded shards of
+# episodes over every towel size, pose, noise and fold family of config/sim.yaml and the generator,
+# every part with config/train.yaml, the roadmap on the same data, the held-out figures on its
+# validation episodes. Hours on 2 CPU cores.
+MODEL_DATA   ?= data/sim_v6
 MODEL_OUT    ?= out/default-model
-GENERATE     := $(VENV)/bin/defnet generate --shards 108 --episodes-per-shard 8 --workers 2 --seed 0
 default-model: $(STAMP)
-	$(GENERATE) --out $(MODEL_DATA)
-	$(GENERATE) --out $(ROADMAP_DATA) --config config/generation_sim_v5.yaml
+	$(VENV)/bin/defnet generate --out $(MODEL_DATA) --shards 120 --episodes-per-shard 8 --workers 2 --seed 0
 	rm -rf $(MODEL_OUT)
 	for part in vae flownet picknet apm; do \
 		$(VENV)/bin/defnet train $$part --data $(MODEL_DATA) --out $(MODEL_OUT) || exit 1; done
-	$(VENV)/bin/defnet build-lsr --data $(ROADMAP_DATA) --model $(MODEL_OUT)
-	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(ROADMAP_DATA) --json > $(MODEL_OUT)/quality.json
+	$(VENV)/bin/defnet build-lsr --data $(MODEL_DATA) --model $(MODEL_OUT)
+	$(VENV)/bin/defnet quality --model $(MODEL_OUT) --data $(MODEL_DATA) --json > $(MODEL_OUT)/quality.json
 	rm -f $(MODEL_OUT)/*_last.pt
 	cp -r $(MODEL_OUT)/. models/default/
 	@echo "models/default now holds the retrained parts; its README.md (model card) and eval/ still describe the previous model: update them (defnet eval, RESULTS.md)"

@@ -38,7 +38,6 @@ def bench_sim(grid: int = 25, n_actions: int = 6, seed: int = 0, config: SimConf
     config = dataclasses.replace(config, cloth=dataclasses.replace(config.cloth, vertices_x=grid, vertices_y=grid))
     sim = ClothSim(config, workspace, seed=seed)
     layer = config.cloth.layer_height_m
-    spacing = min(config.cloth.side_x_m, config.cloth.side_y_m) / (grid - 1)
 
     wall, cpu, sim_seconds, steps, pass_through = [], [], [], [], []
     errors_mm = {name: [] for name in FOLDS}
@@ -47,6 +46,7 @@ def bench_sim(grid: int = 25, n_actions: int = 6, seed: int = 0, config: SimConf
         name = names[i % len(names)]
         pick_st, place_st = FOLDS[name]
         sim.reset(seed + i)
+        spacing = min(sim.side_m) / (grid - 1)   # the towel's size is drawn per reset
         flat = sim.particles_table()
         pick, place = sim.start_pose_xy(pick_st), sim.start_pose_xy(place_st)
         started, started_cpu = time.perf_counter(), time.process_time()

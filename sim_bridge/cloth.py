@@ -70,11 +70,14 @@ def _check_number(value, name: str, lowest: float, highest: float) -> None:
 class ClothConfig:
     """The towel: size, grid and the material ranges that :meth:`ClothSim.reset` draws from.
 
-    Ranges are ``[low, high]``; a range of width 0 is no randomisation.
+    Ranges are ``[low, high]``; a range of width 0 is no randomisation. A side given as one number
+    is a fixed side (stored as the range ``(x, x)``). The sides are drawn so that the longer one is
+    at most ``max_aspect_ratio`` times the shorter (see :meth:`draw_sides`).
     """
 
-    side_x_m: float = 0.30                 # along table +x in the start pose (s of the goal library)
-    side_y_m: float = 0.30                 # along table +y (t)
+    side_x_m: tuple[float, float] = (0.25, 0.40)  # along table +x in the start pose (s of the goal library)
+    side_y_m: tuple[float, float] = (0.25, 0.40)  # along table +y (t)
+    max_aspect_ratio: float = 1.5          # drawn sides: max(x, y) / min(x, y) <= this
     vertices_x: int = 25
     vertices_y: int = 25
     particle_radius_m: float = 0.004       # contact radius; a layer is two radii thick
@@ -83,17 +86,25 @@ class ClothConfig:
     edge_damping: tuple[float, float] = (0.0, 0.002)  # N s/m along each edge (how lively the towel is)
     air_drag: float = 0.002                # N s/m per vertex, damps motion relative to still air
     start_offset_m: float = 0.02           # start centre drawn uniformly in [-a, a]^2 around the ROI centre
-    start_yaw_rad: float = 0.1             # start yaw drawn uniformly in [-a, a]
+    start_yaw_rad: float = 0.3             # start yaw drawn uniformly in [-a, a]
     rgba: tuple[float, float, float, float] = (0.2, 0.45, 0.8, 1.0)
 
     def __post_init__(self):
-        _check_number(self.side_x_m, "side_x_m", 0.02, 2.0)
-        _check_number(self.side_y_m, "side_y_m", 0.02, 2.0)
+        for name in ("side_x_m", "side_y_m"):
+            value = getattr(self, name)
+            if isinstance(value, (int, float)) and not isinstance(value, bool):  # one number: a fixed side
+                object.__setattr__(self, name, (float(value), float(value)))
+            _check_range(getattr(self, name), name, 0.02, 2.0)
+        _check_number(self.max_aspect_ratio, "max_aspect_ratio", 1.0, 10.0)
+        (low_x, high_x), (low_y, high_y), ratio = self.side_x_m, self.side_y_m, self.max_aspect_ratio
+        require(low_x <= ratio * high_y and low_y <= ratio * high_x,
+                f"side_x_m {self.side_x_m!r} and side_y_m {self.side_y_m!r} admit no towel with "
+                f"max(x, y) / min(x, y) <= max_aspect_ratio {ratio!r}")
         for name in ("vertices_x", "vertices_y"):
             value = getattr(self, name)
             require(isinstance(value, int) and not isinstance(value, bool) and 3 <= value <= 64,
                     f"{name} must be an int in [3, 64], got {value!r}")
-        spacing = min(self.side_x_m / (self.vertices_x - 1), self.side_y_m / (self.vertices_y - 1))
+        spacing = min(low_x / (self.vertices_x - 1), low_y / (self.vertices_y - 1))
         _check_number(self.particle_radius_m, "particle_radius_m", 1e-4, 0.05)
         require(self.particle_radius_m < spacing,
                 f"particle_radius_m {self.particle_radius_m!r} must be below the vertex spacing {spacing:.4f} m")
@@ -114,6 +125,33 @@ class ClothConfig:
     @property
     def layer_height_m(self) -> float:
         return 2.0 * self.particle_radius_m
+
+    @property
+    def fixed_size(self) -> bool:
+        """Every reset's towel has the same size (both side ranges of width 0)."""
+        return self.side_x_m[0] == self.side_x_m[1] and self.side_y_m[0] == self.side_y_m[1]
+
+    def _feasible_x(self) -> tuple[float, float]:
+        """The side_x values for which some side_y of its range keeps the aspect ratio."""
+        ratio = self.max_aspect_ratio
+        return max(self.side_x_m[0], self.side_y_m[0] / ratio), min(self.side_x_m[1], self.side_y_m[1] * ratio)
+
+    def _feasible_y(self, x: float) -> tuple[float, float]:
+        ratio = self.max_aspect_ratio
+        return max(self.side_y_m[0], x / ratio), min(self.side_y_m[1], x * ratio)
+
+    def draw_sides(self, rng: np.random.Generator) -> tuple[float, float]:
+        """(side_x, side_y) in metres: side_x uniform over the values of its range that admit a
+        side_y within the aspect ratio, then side_y uniform over those it admits (two draws, always;
+        a range of width 0 gives its value exactly)."""
+        x = float(rng.uniform(*self._feasible_x()))
+        y = float(rng.uniform(*self._feasible_y(x)))
+        return x, y
+
+    def nominal_sides(self) -> tuple[float, float]:
+        """The midpoints of the side ranges (moved into the aspect ratio if they fall outside it)."""
+        x = float(np.clip(sum(self.side_x_m) / 2, *self._feasible_x()))
+        return x, float(np.clip(sum(self.side_y_m) / 2, *self._feasible_y(x)))
 
 
 @dataclass(frozen=True)
@@ -161,10 +199,45 @@ class GripperConfig:
 
 
 @dataclass(frozen=True)
+class SensorConfig:
+    """The simulated Kinect's randomisation, drawn per reset by :class:`sim_bridge.cell.SimCell`."""
+
+    depth_sigma_mm: tuple[float, float] | None = (1.0, 3.0)  # depth noise sigma; None: camera.yaml's
+
+    def __post_init__(self):
+        if isinstance(self.depth_sigma_mm, list):  # YAML's list (the Optional hint is not converted)
+            object.__setattr__(self, "depth_sigma_mm", tuple(self.depth_sigma_mm))
+        if self.depth_sigma_mm is not None:
+            _check_range(self.depth_sigma_mm, "depth_sigma_mm", 0.0, 50.0)
+
+
+@dataclass(frozen=True)
+class TrialConfig:
+    """What evaluation-like runs (:func:`sim_bridge.oracle.sim_config_for`: ``defnet eval``'s trials
+    and goal states, ``sim-fold``, the demo, the ``sim_cloth`` node) use instead of the cloth's
+    ranges, which ``defnet generate`` draws in full (:func:`sim_bridge.cell.trial_config`). The
+    evaluation folds one towel size at a time (config/sim.yaml: the paper's 0.30 m square)."""
+
+    side_x_m: float | None = None          # the trials' towel side along +x; None: drawn from cloth's range
+    side_y_m: float | None = None          # along +y; None: drawn from cloth's range
+    start_yaw_rad: float | None = None     # the trials' start yaw range [-a, a]; None: cloth's
+
+    def __post_init__(self):
+        for name in ("side_x_m", "side_y_m"):
+            if getattr(self, name) is not None:
+                _check_number(getattr(self, name), name, 0.02, 2.0)
+        if self.start_yaw_rad is not None:
+            _check_number(self.start_yaw_rad, "start_yaw_rad", 0.0, math.pi)
+
+
+@dataclass(frozen=True)
 class SimConfig:
-    """config/sim.yaml: the towel, the physics and the gripper."""
+    """config/sim.yaml: the towel, the sensor's randomisation, the trials' share of it, the physics
+    and the gripper."""
 
     cloth: ClothConfig = field(default_factory=ClothConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    trials: TrialConfig = field(default_factory=TrialConfig)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     gripper: GripperConfig = field(default_factory=GripperConfig)
 
@@ -209,11 +282,23 @@ class ClothSim:
         self.config = config if config is not None else SimConfig.load()
         self.workspace = workspace if workspace is not None else WorkspaceConfig.load()
         cloth = self.config.cloth
-        reach = math.hypot(cloth.side_x_m, cloth.side_y_m) / 2 + math.sqrt(2) * cloth.start_offset_m
+        reach = math.hypot(cloth.side_x_m[1], cloth.side_y_m[1]) / 2 + math.sqrt(2) * cloth.start_offset_m
         require(reach <= self.config.physics.table_half_extent_m,
                 f"the towel (reaching {reach:.3f} m from the table origin) must fit on the table "
                 f"(table_half_extent_m {self.config.physics.table_half_extent_m!r})")
-        self.model = mujoco.MjModel.from_xml_string(self._scene_xml(camera, camera_fovy_deg))
+        self._camera = camera
+        self._camera_fovy_deg = camera_fovy_deg
+        self.side_m: tuple[float, float] | None = None  # the compiled towel's (side_x, side_y)
+        self.builds = 0                                 # scenes compiled so far (1 + the rebuilds)
+        self.grasped_vertex: int | None = None
+        self.model: mujoco.MjModel | None = None
+        self.reset(seed)
+
+    def _build(self, side_m: tuple[float, float]) -> None:
+        """Compile the scene with a ``side_m`` towel (replaces ``model`` and ``data``: anything bound to
+        the old ones, such as a renderer, must be made again)."""
+        cloth = self.config.cloth
+        self.model = mujoco.MjModel.from_xml_string(self._scene_xml(self._camera, self._camera_fovy_deg, side_m))
         self.data = mujoco.MjData(self.model)
         flex = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_FLEX, "cloth")
         first = self.model.flex_vertadr[flex]
@@ -231,22 +316,23 @@ class ClothSim:
                                                      mujoco.mjtWarning.mjWARN_BADQVEL,
                                                      mujoco.mjtWarning.mjWARN_BADQACC)]
         # the compiled towel lies flat and unrotated on the table origin; its vertex positions in the
-        # towel's own frame give the material coordinates and, posed, every start state.
+        # towel's own frame give the material coordinates (the same grid whatever the size) and,
+        # posed, every start state.
         nominal_xy = self.model.body_pos[vertex_bodies][:, :2]
         low, high = nominal_xy.min(axis=0), nominal_xy.max(axis=0)
         self._material = (nominal_xy - low) / (high - low)
         self.model.dof_damping[self._vertex_dofs] = cloth.air_drag
-        self.grasped_vertex: int | None = None
-        self.reset(seed)
+        self.side_m = side_m
+        self.builds += 1
 
     # --- scene ----------------------------------------------------------------------------------
-    def _scene_xml(self, camera, fovy_deg: float) -> str:
+    def _scene_xml(self, camera, fovy_deg: float, side_m: tuple[float, float]) -> str:
         cloth, physics, ws = self.config.cloth, self.config.physics, self.workspace
         table_top = ws.table_to_base([0.0, 0.0, 0.0])
         table_quat = Rotation.from_euler("z", ws.table_yaw_in_base).as_quat(scalar_first=True)
         # the towel is compiled unrotated at the table origin; reset() poses it on the table.
         towel_pos = ws.table_to_base([0.0, 0.0, cloth.particle_radius_m])
-        points, elements = _union_jack_grid(cloth)
+        points, elements = _union_jack_grid(cloth, *side_m)
         camera_xml = ""
         if camera is not None:
             position, quat = camera
@@ -291,19 +377,27 @@ class ClothSim:
 
     # --- state ----------------------------------------------------------------------------------
     def reset(self, seed: int) -> None:
-        """Put a flat towel on the table in a start pose and material drawn from ``seed``; settle it.
+        """Put a flat towel on the table in a size, start pose and material drawn from ``seed``; settle it.
 
-        The same seed gives bit-identical particles (nothing of the previous episode survives).
+        The towel's size is compiled into the model: a drawn size other than the compiled one
+        rebuilds the scene (``model`` and ``data`` are new objects afterwards, ``builds`` counts
+        them); the same size reuses it. Either way the same seed gives bit-identical particles
+        (nothing of the previous episode survives).
         """
         if not isinstance(seed, (int, np.integer)) or isinstance(seed, bool) or seed < 0:
             raise SimInputError(f"seed must be a non-negative int, got {seed!r}")
-        cloth, model = self.config.cloth, self.model
+        cloth = self.config.cloth
         rng = np.random.default_rng(int(seed))
         self.start_offset_xy = rng.uniform(-cloth.start_offset_m, cloth.start_offset_m, size=2)
         self.start_yaw = float(rng.uniform(-cloth.start_yaw_rad, cloth.start_yaw_rad))
         self.mass_kg = float(rng.uniform(*cloth.mass_kg))
         self.friction = float(rng.uniform(*cloth.friction))
         self.edge_damping = float(rng.uniform(*cloth.edge_damping))
+        # drawn last, so a fixed-size towel draws its pose and material as before sizes were drawn
+        sides = cloth.draw_sides(rng)
+        if sides != self.side_m:
+            self._build(sides)
+        model = self.model
 
         model.body_mass[self._vertex_bodies] = self.mass_kg / len(self._vertex_bodies)
         # contacts take the larger friction of the two sides: give table and towel the same one
@@ -324,7 +418,7 @@ class ClothSim:
 
     def _start_pose_table(self, st: np.ndarray) -> np.ndarray:
         """(N, 2) material coordinates -> (N, 3) table-frame points of the flat towel in its start pose."""
-        half = np.array([self.config.cloth.side_x_m, self.config.cloth.side_y_m]) / 2
+        half = np.array(self.side_m) / 2
         local = np.asarray(st, dtype=np.float64) * (2 * half) - half
         c, s = math.cos(self.start_yaw), math.sin(self.start_yaw)
         xy = local @ np.array([[c, s], [-s, c]]) + self.start_offset_xy
@@ -349,6 +443,15 @@ class ClothSim:
     def material_coords(self) -> np.ndarray:
         """(N, 2) coordinates (s, t) in [0, 1]^2 of each vertex in the flat towel (s along its x side)."""
         return self._material.copy()
+
+    @property
+    def side_x_m(self) -> float:
+        """The current towel's side along s (table +x in the start pose), drawn at the last reset."""
+        return self.side_m[0]
+
+    @property
+    def side_y_m(self) -> float:
+        return self.side_m[1]
 
     @property
     def grid_shape(self) -> tuple[int, int]:
@@ -508,9 +611,9 @@ class ClothSim:
                                max_displacement_m=float(displacement.max()), settled=settled)
 
 
-def _union_jack_grid(cloth: ClothConfig) -> tuple[np.ndarray, np.ndarray]:
-    """The towel's vertices (N, 3), centred, and triangles (M, 3): a grid whose cells are split along
-    alternating diagonals. Vertex index = i_s * vertices_y + i_t.
+def _union_jack_grid(cloth: ClothConfig, side_x: float, side_y: float) -> tuple[np.ndarray, np.ndarray]:
+    """The ``side_x`` x ``side_y`` towel's vertices (N, 3), centred, and triangles (M, 3): a grid whose
+    cells are split along alternating diagonals. Vertex index = i_s * vertices_y + i_t.
 
     ``flexcomp type="grid"`` splits every cell along the same diagonal; its inextensible triangles can
     then fold flat only along creases of that direction, and a fold across them (e.g. the (0, 0)
@@ -520,7 +623,7 @@ def _union_jack_grid(cloth: ClothConfig) -> tuple[np.ndarray, np.ndarray]:
     nx, ny = cloth.vertices_x, cloth.vertices_y
     i, j = np.meshgrid(np.arange(nx), np.arange(ny), indexing="ij")
     points = np.stack([i.ravel() / (nx - 1) - 0.5, j.ravel() / (ny - 1) - 0.5, np.zeros(nx * ny)], axis=1)
-    points[:, :2] *= [cloth.side_x_m, cloth.side_y_m]
+    points[:, :2] *= [side_x, side_y]
     elements = []
     for a in range(nx - 1):
         for b in range(ny - 1):

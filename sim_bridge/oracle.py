@@ -15,7 +15,7 @@ import numpy as np
 
 from defnet_core.metrics import mask_iou, mean_particle_distance_mm
 from defnet_core.perception import HeightMapObservation
-from sim_bridge.cell import SimCell, nominal_config
+from sim_bridge.cell import SimCell, nominal_config, trial_config
 from sim_bridge.cloth import ClothSim, SimConfig
 from sim_bridge.fold_geometry import ideal_mirrored_fold
 from sim_bridge.goals import Fold, Goal, GoalLibrary
@@ -57,12 +57,21 @@ def execute_goal(cell: SimCell, goal: Goal) -> OracleRun:
     return run
 
 
-def sim_config_for(grid: int | None = None, path="sim.yaml") -> SimConfig:
-    """The configured simulator, optionally with ``grid`` x ``grid`` vertices."""
+def sim_config_for(grid: int | None = None, path="sim.yaml", training: bool = False,
+                   towel: tuple[float, float] | None = None) -> SimConfig:
+    """The configured simulator, optionally with ``grid`` x ``grid`` vertices: as evaluation-like
+    runs use it (its ``trials`` section applied: :func:`sim_bridge.cell.trial_config`; ``towel``
+    (side_x, side_y) in metres replaces the trials' sides), or with ``training`` every range as
+    configured (``defnet generate``)."""
     config = SimConfig.load(path)
     if grid is not None:
         config = dataclasses.replace(config, cloth=dataclasses.replace(config.cloth, vertices_x=grid, vertices_y=grid))
-    return config
+    if training:
+        return config
+    if towel is not None:
+        config = dataclasses.replace(config, trials=dataclasses.replace(config.trials, side_x_m=float(towel[0]),
+                                                                        side_y_m=float(towel[1])))
+    return trial_config(config)
 
 
 def make_goal_state(goal: Goal, sim_config: SimConfig) -> FoldedState:

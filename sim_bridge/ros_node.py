@@ -202,8 +202,9 @@ class SimClothNode(Node):
         self.publish_gripper()
         self.publish_particles()
         response.success = True
-        response.message = (f"new {self.cell.sim.grid_shape[0]}x{self.cell.sim.grid_shape[1]} towel from seed "
-                            f"{self.seed}; gripper open, arm at home")
+        side_x, side_y = self.cell.sim.side_m  # drawn per reset (a new size rebuilt the scene and the Kinect)
+        response.message = (f"new {side_x:.3f} x {side_y:.3f} m {self.cell.sim.grid_shape[0]}x"
+                            f"{self.cell.sim.grid_shape[1]} towel from seed {self.seed}; gripper open, arm at home")
         return response
 
     # --- the loop ---------------------------------------------------------------------------------

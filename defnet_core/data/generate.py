@@ -1,9 +1,10 @@
 """`defnet generate`: training episodes from the simulated cell, written as HDF5 shards.
 
-An episode (paper, "Training dataset"; REFERENCE.md, FabricFlowNet / LSR data): a flat towel with a
-seeded start pose and physics, then 1-4 folds drawn from a family of single-arm fold primitives in
-cloth-normalised coordinates (the goal library's language, sim_bridge/goals.py) with noise on the
-pick and the place. Every fold is recorded as an action pair <I0, I1, (1, u)> and every state is
+An episode (paper, "Training dataset"; REFERENCE.md, FabricFlowNet / LSR data): a flat towel of a
+seeded size, start pose, physics and sensor noise (every range of config/sim.yaml), then 1-4 folds
+of one fold family (corners in, a triangle folded further, a half fold folded further, ...: THEMES)
+or of mixed primitives, in cloth-normalised coordinates (the goal library's language,
+sim_bridge/goals.py) with noise on the pick and the place. Every fold is recorded as an action pair <I0, I1, (1, u)> and every state is
 observed a second time with fresh sensor noise as a no-action pair <I, I', (0, u)>, which the VAE's
 action term needs (LSR-v2). The shard writer derives the action flag from the particles and the
 ground-truth flow. Shards are independent (one seed each), so generation is embarrassingly
@@ -27,21 +28,55 @@ log = logging.getLogger(__name__)
 CORNERS = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 EDGE_MIDPOINTS = np.array([[0.5, 0.0], [1.0, 0.5], [0.5, 1.0], [0.0, 0.5]])
 CENTRE = np.array([0.5, 0.5])
-# The fold primitives: name -> how (pick, place) is drawn (see _draw_fold).
-PRIMITIVES = ("corner_to_centre", "corner_to_opposite_corner", "corner_to_edge_midpoint",
-              "corner_to_adjacent_corner", "edge_to_opposite_edge", "random_on_cloth")
-CORNER_PRIMITIVES = PRIMITIVES[:4]
-# An episode follows one theme, which weights the primitives of its folds (PRIMITIVES' order; a
-# theme lists the first fold's weights, then every later fold's). The Latent Space Roadmap needs
-# the states of multi-fold sequences to recur across episodes to cluster them (LSR-v2), so most
-# episodes keep to two families of fold tasks (corners folded in; a triangle folded further), and a
-# share mixes every primitive to widen the covered states (a corner to an edge's middle as often as
-# to the centre: it has 8 variants to the centre's 4).
-THEMES = {
-    "corners_in": ((1, 0, 0, 0, 0, 0), (1, 0, 0, 0, 0, 0)),
-    "triangle": ((0, 1, 0, 0, 0, 0), (1, 1, 0, 0, 0, 0)),
-    "mixed": ((3, 2, 3, 1, 1, 1), (3, 2, 3, 1, 1, 1)),
+
+# The fold families an episode follows: explicit fold sequences (pick, place in cloth-normalised
+# coordinates of the flat start pose, the goal library's language), each written once for one
+# orientation and drawn under one of the square's 8 symmetries (rotations and mirrors about its
+# centre), then cut to the episode's fold count, noise on every pick and place. The Latent Space
+# Roadmap needs the states of multi-fold sequences to recur across episodes to cluster them (LSR-v2),
+# so most episodes keep to these families; ``mixed`` episodes widen the covered states.
+#
+# A fold picks the folded shape's current corner, and a corner of a stack is picked only where its
+# layers are joined: after a diagonal triangle (corner 0 onto corner 2) the triangle's corners are the
+# crease's ends (corners 1 and 3, one layer each) and corner 2 with corner 0 on top (picking there
+# grasps the top layer and undoes the fold); after a half fold (the -s edge's middle onto the +s
+# edge's) the towel is a 2:1 strip whose corners are the crease's ends (0.5, 0) and (0.5, 1) and the
+# stacked free corners. A later fold therefore picks a crease end, or a corner whose layers move
+# together. No fold covers an earlier one at random: a fold that hides a fold makes the state's fold
+# count a lie the roadmap cannot plan (the envelope's cover is one fixed sequence, always the same).
+_C0, _C1, _C2, _C3 = (tuple(c) for c in CORNERS.tolist())
+_MIDDLE = tuple(CENTRE.tolist())
+TEMPLATES: dict[str, tuple[tuple[str, tuple, tuple], ...]] = {
+    # a corner onto the middle of an edge it does not touch
+    "corner_to_edge": (("corner_to_edge_midpoint", _C0, (1.0, 0.5)),),
+    # a triangle, folded in half again: one end of its crease onto the other
+    "triangle_in_half": (("corner_to_opposite_corner", _C0, _C2), ("crease_end_to_crease_end", _C1, _C3)),
+    # a triangle, then its crease's ends onto the centre
+    "triangle_corners_in": (("corner_to_opposite_corner", _C0, _C2), ("crease_end_to_centre", _C1, _MIDDLE),
+                            ("crease_end_to_centre", _C3, _MIDDLE)),
+    # a half fold (the -s edge's middle onto the +s edge's: the strip s in [0.5, 1]), then the strip
+    # folded in half: one end of the crease onto the other (a quarter of the towel), then the
+    # quarter's outer corner onto the towel's centre (the goal library's quarter folds)
+    "half_in_half": (("edge_to_opposite_edge", (0.0, 0.5), (1.0, 0.5)),
+                     ("crease_end_to_crease_end", (0.5, 0.0), (0.5, 1.0)),
+                     ("corner_to_centre", (1.0, 1.0), _MIDDLE)),
+    # a half fold, then the strip's corners at the crease folded in, 0.35 along each side, side by side
+    "half_corners_in": (("edge_to_opposite_edge", (0.0, 0.5), (1.0, 0.5)),
+                        ("crease_corner_in", (0.5, 0.0), (0.85, 0.35)), ("crease_corner_in", (0.5, 1.0), (0.85, 0.65))),
+    # the envelope: two corners of one side onto the centre, the far half folded over them, then the
+    # strip in half (the corners in stay inside, always in the same place, so the state recurs)
+    "envelope": (("corner_to_centre", _C0, _MIDDLE), ("corner_to_centre", _C1, _MIDDLE),
+                 ("edge_to_opposite_edge", (0.5, 1.0), (0.5, 0.0)),
+                 ("crease_end_to_crease_end", (0.0, 0.5), (1.0, 0.5))),
 }
+# An episode's theme: "corners_in" (1-4 corners onto the centre in a random order), a template, or
+# "mixed" (every fold a primitive of MIXED_PRIMITIVES, see _draw_mixed_fold).
+THEMES = ("corners_in", *TEMPLATES, "mixed")
+MIXED_PRIMITIVES = ("corner_to_centre", "corner_to_opposite_corner", "corner_to_edge_midpoint",
+                    "corner_to_adjacent_corner", "edge_to_opposite_edge", "random_on_cloth")
+CORNER_PRIMITIVES = MIXED_PRIMITIVES[:4]
+# a corner to an edge's middle as often as to the centre: it has 8 variants to the centre's 4
+MIXED_WEIGHTS = (3, 2, 3, 1, 1, 1)
 
 
 @dataclass(frozen=True)
@@ -49,13 +84,14 @@ class GenerationConfig:
     episodes_per_shard: int = 8
     min_folds: int = 1
     max_folds: int = 4
-    theme_weights: tuple[float, ...] = (0.4, 0.4, 0.2)  # in THEMES' order
-    pick_noise: float = 0.02      # std of the pick, cloth-normalised (0.02 = 6 mm on a 0.30 m towel)
+    # in THEMES' order: corners_in, corner_to_edge, triangle_in_half, triangle_corners_in,
+    # half_in_half, half_corners_in, envelope, mixed
+    theme_weights: tuple[float, ...] = (0.25, 0.1, 0.1, 0.1, 0.1, 0.1, 0.05, 0.2)
+    pick_noise: float = 0.02      # std of the pick, cloth-normalised (0.02 = 6.5 mm on the nominal 0.325 m towel)
     place_noise: float = 0.04     # std of the place, cloth-normalised
     no_action_pairs: bool = True
     grid: int | None = None       # vertices per side; None: config/sim.yaml's
-    max_redraws: int = 10         # a fold whose pick misses the towel is drawn again this often
-    keep_folds_visible: bool = False  # True: no fold lands on or covers a corner folded in either (_draw_fold)
+    max_redraws: int = 10         # a fold whose pick misses the towel is drawn again (its noise) this often
 
     def __post_init__(self):
         require(isinstance(self.episodes_per_shard, int) and self.episodes_per_shard >= 1,
@@ -65,70 +101,113 @@ class GenerationConfig:
                 f"need 1 <= min_folds <= max_folds <= 8, got {self.min_folds!r}, {self.max_folds!r}")
         require(len(self.theme_weights) == len(THEMES) and all(w >= 0 for w in self.theme_weights)
                 and sum(self.theme_weights) > 0,
-                f"theme_weights must be {len(THEMES)} weights >= 0 for {tuple(THEMES)}, got {self.theme_weights!r}")
+                f"theme_weights must be {len(THEMES)} weights >= 0 for {THEMES}, got {self.theme_weights!r}")
         require(0.0 <= self.pick_noise <= 0.2, f"pick_noise must be in [0, 0.2], got {self.pick_noise!r}")
         require(0.0 <= self.place_noise <= 0.2, f"place_noise must be in [0, 0.2], got {self.place_noise!r}")
-        require(isinstance(self.keep_folds_visible, bool),
-                f"keep_folds_visible must be true or false, got {self.keep_folds_visible!r}")
         require(self.grid is None or (isinstance(self.grid, int) and 3 <= self.grid <= 64),
                 f"grid must be None or an int in [3, 64], got {self.grid!r}")
+        require(isinstance(self.max_redraws, int) and self.max_redraws >= 1,
+                f"max_redraws must be an int >= 1, got {self.max_redraws!r}")
 
 
-def _draw_theme(rng: np.random.Generator, config: GenerationConfig) -> str:
+@dataclass(frozen=True)
+class PlannedFold:
+    """One fold of an episode's plan, before noise: its kind, pick and place (cloth-normalised)."""
+
+    name: str
+    pick: tuple[float, float]
+    place: tuple[float, float]
+
+
+def symmetry(point, quarter_turns: int, mirror: bool) -> tuple[float, float]:
+    """``point`` (s, t) under one of the unit square's 8 symmetries: mirrored across the diagonal
+    s = t if ``mirror``, then turned ``quarter_turns`` x 90 degrees counter-clockwise about the centre."""
+    s, t = point[0] - 0.5, point[1] - 0.5
+    if mirror:
+        s, t = t, s
+    for _ in range(quarter_turns % 4):
+        s, t = -t, s
+    return (s + 0.5, t + 0.5)
+
+
+def template_variants(name: str) -> list[tuple[PlannedFold, ...]]:
+    """Every distinct fold sequence of template ``name`` under the square's symmetries."""
+    variants = []
+    for quarter_turns in range(4):
+        for mirror in (False, True):
+            folds = tuple(PlannedFold(step, symmetry(pick, quarter_turns, mirror), symmetry(place, quarter_turns, mirror))
+                          for step, pick, place in TEMPLATES[name])
+            if folds not in variants:
+                variants.append(folds)
+    return variants
+
+
+def draw_episode(rng: np.random.Generator, config: GenerationConfig) -> tuple[str, list[PlannedFold]]:
+    """An episode's theme and its folds before noise (no simulation: the rules alone). The fold
+    count is drawn in [min_folds, max_folds] and cut to the theme's sequence."""
     weights = np.asarray(config.theme_weights, dtype=np.float64)
-    return list(THEMES)[rng.choice(len(THEMES), p=weights / weights.sum())]
+    theme = THEMES[rng.choice(len(THEMES), p=weights / weights.sum())]
+    n_folds = int(rng.integers(config.min_folds, config.max_folds + 1))
+    if theme == "corners_in":
+        order = rng.permutation(4)[:n_folds]
+        return theme, [PlannedFold("corner_to_centre", tuple(CORNERS[c].tolist()), _MIDDLE) for c in order]
+    if theme == "mixed":
+        folds, used = [], set()
+        for _ in range(n_folds):
+            drawn = _draw_mixed_fold(rng, used)
+            if drawn is None:
+                break
+            name, pick, place, taken = drawn
+            folds.append(PlannedFold(name, tuple(np.asarray(pick).tolist()), tuple(np.asarray(place).tolist())))
+            used |= taken
+        return theme, folds
+    variants = template_variants(theme)
+    return theme, list(variants[int(rng.integers(len(variants)))][:n_folds])
 
 
-def _draw_fold(rng: np.random.Generator, weights, used_corners: set[int], keep_folds_visible: bool = False
-               ) -> tuple[np.ndarray, np.ndarray, set[int]] | None:
-    """(pick, place, the corners this fold takes) in cloth-normalised coordinates, before noise, or
-    None when the theme has no fold left. A corner fold picks a free corner, and the corners it
-    touches are taken: picking a taken corner would grasp the layer laid on it and undo that fold, which
-    no goal of the library does. With ``keep_folds_visible`` a fold also never covers a folded-in
-    corner: a corner fold lands only on a free corner (a triangle with a corner folded in, then folded
-    in half over that corner, looks like a triangle folded in half: three folds that show as two), and
-    an edge fold, which lays one half of the towel on the other, halves a towel with every corner free
-    and takes all four (a corner folded in before would end up between the layers or under the new
-    one, and its corners lie in pairs on each other afterwards). Covered folds make a state's fold
-    count a lie the roadmap cannot plan (BENCHMARKS.md, sim_v5); the shipped model's data was made
-    without the option (the same draws as before it existed). A primitive with no such corner left is
-    not drawn; random drags, which need none, remain."""
+def _draw_mixed_fold(rng: np.random.Generator, used_corners: set[int]
+                     ) -> tuple[str, np.ndarray, np.ndarray, set[int]] | None:
+    """A mixed episode's next fold on the flat towel's corners: (primitive, pick, place, the corners
+    it takes), or None when none is left. A corner fold picks a free corner (a taken one would grasp
+    the layer laid on it and undo that fold) and lands only on the centre, an edge's middle or a free
+    corner, which it then takes too (landing on a folded-in corner would cover it); an edge fold
+    halves a towel with every corner free and takes all four (a corner folded in before would end up
+    between the layers or under the new one). Random drags, which need no corner, remain."""
     free = [c for c in range(4) if c not in used_corners]
-    landable = set(free) if keep_folds_visible else set(range(4))  # the corners a corner fold may land on
 
     def adjacent_landings(corner):
-        return [c for c in ((corner + 1) % 4, (corner + 3) % 4) if c in landable]
+        return [c for c in ((corner + 1) % 4, (corner + 3) % 4) if c in free]
 
     starts = {  # the corners each corner primitive can start from
         "corner_to_centre": free,
-        "corner_to_opposite_corner": [c for c in free if (c + 2) % 4 in landable],
+        "corner_to_opposite_corner": [c for c in free if (c + 2) % 4 in free],
         "corner_to_edge_midpoint": free,
         "corner_to_adjacent_corner": [c for c in free if adjacent_landings(c)],
     }
-    weights = np.asarray(weights, dtype=np.float64).copy()
+    weights = np.asarray(MIXED_WEIGHTS, dtype=np.float64).copy()
     for i, primitive in enumerate(CORNER_PRIMITIVES):
         if not starts[primitive]:
             weights[i] = 0.0
-    if used_corners and keep_folds_visible:
-        weights[PRIMITIVES.index("edge_to_opposite_edge")] = 0.0
+    if used_corners:
+        weights[MIXED_PRIMITIVES.index("edge_to_opposite_edge")] = 0.0
     if weights.sum() == 0:
         return None
-    name = PRIMITIVES[rng.choice(len(PRIMITIVES), p=weights / weights.sum())]
+    name = MIXED_PRIMITIVES[rng.choice(len(MIXED_PRIMITIVES), p=weights / weights.sum())]
     if name == "edge_to_opposite_edge":
         edge = int(rng.integers(4))
-        return EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set(range(4)) if keep_folds_visible else set()
+        return name, EDGE_MIDPOINTS[edge], EDGE_MIDPOINTS[(edge + 2) % 4], set(range(4))
     if name == "random_on_cloth":
         pick = rng.uniform(0.0, 1.0, size=2)
-        return pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), set()
+        return name, pick, np.clip(pick + rng.normal(0.0, 0.3, size=2), 0.0, 1.0), set()
     corner = int(rng.choice(starts[name]))
     if name == "corner_to_centre":
-        return CORNERS[corner], CENTRE, {corner}
+        return name, CORNERS[corner], CENTRE, {corner}
     if name == "corner_to_opposite_corner":
-        return CORNERS[corner], CORNERS[(corner + 2) % 4], {corner, (corner + 2) % 4}
+        return name, CORNERS[corner], CORNERS[(corner + 2) % 4], {corner, (corner + 2) % 4}
     if name == "corner_to_edge_midpoint":  # one of the two edges the corner does not touch
-        return CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], {corner}
+        return name, CORNERS[corner], EDGE_MIDPOINTS[(corner + int(rng.integers(1, 3))) % 4], {corner}
     landing = int(rng.choice(adjacent_landings(corner)))  # corner_to_adjacent_corner
-    return CORNERS[corner], CORNERS[landing], {corner, landing}
+    return name, CORNERS[corner], CORNERS[landing], {corner, landing}
 
 
 def episode_seed(base_seed: int, episode: int) -> int:
@@ -148,7 +227,6 @@ def run_episode(cell, config: GenerationConfig, base_seed: int, episode: int) ->
     cell.reset(seed)
     workspace = cell.workspace
     transitions: list[Transition] = []
-    used_corners: set[int] = set()
     height, mask = _observation(cell)
     particles = cell.particles()
 
@@ -159,16 +237,15 @@ def run_episode(cell, config: GenerationConfig, base_seed: int, episode: int) ->
                                       mask_after=after[1], particles_before=before[2], particles_after=after[2],
                                       action_px=action_px, action_m=action_m, episode=episode, step=step))
 
-    n_folds = int(rng.integers(config.min_folds, config.max_folds + 1))
-    first_weights, later_weights = THEMES[_draw_theme(rng, config)]
-    for step in range(n_folds):
+    theme, plan = draw_episode(rng, config)
+    log.debug("episode %d: %s, %s", episode, theme, [fold.name for fold in plan])
+    for step, planned in enumerate(plan):
         before = (height, mask, particles)
         again = _observation(cell) if config.no_action_pairs else None  # only the sensor noise differs
-        executed = _execute_fold(cell, rng, config, first_weights if step == 0 else later_weights, used_corners)
+        executed = _execute_fold(cell, rng, config, planned)
         if executed is None:
-            break  # no fold left in the theme, or none could be placed on this towel: the episode ends
-        pick, place, taken = executed
-        used_corners |= taken
+            break  # the fold could not be placed on this towel: the episode ends
+        pick, place = executed
         if config.no_action_pairs:
             record(step, before, (*again, particles), particles[0, :2], particles[0, :2])
         height, mask = _observation(cell)
@@ -177,26 +254,23 @@ def run_episode(cell, config: GenerationConfig, base_seed: int, episode: int) ->
     return transitions
 
 
-def _execute_fold(cell, rng, config: GenerationConfig, weights, used_corners: set[int]):
-    """Draw a fold of the theme and execute it: (pick, place in table metres, corners taken), or None
-    when the theme has no fold left or no drawn fold could be placed (its pick missed the towel)."""
+def _execute_fold(cell, rng, config: GenerationConfig, planned: PlannedFold):
+    """Execute ``planned`` with noise on its pick and place: (pick, place in table metres), or None
+    when no draw of the noise could be placed (the pick missed the towel or left the workspace)."""
     from sim_bridge.cloth import SimInputError
     from sim_bridge.goals import Fold
     from sim_bridge.oracle import fold_action
 
     half_roi = cell.workspace.roi_side_m / 2 - 0.01
+    pick_st, place_st = np.asarray(planned.pick), np.asarray(planned.place)
     for _ in range(config.max_redraws):
-        drawn = _draw_fold(rng, weights, used_corners, config.keep_folds_visible)
-        if drawn is None:
-            return None
-        pick_st, place_st, taken = drawn
         fold = Fold(pick=tuple(np.clip(pick_st + rng.normal(0.0, config.pick_noise, 2), 0.0, 1.0)),
                     place=tuple(place_st + rng.normal(0.0, config.place_noise, 2)))
         pick, place = fold_action(cell.sim, fold)
         place = np.clip(place, -half_roi, half_roi)
         try:
             cell.execute(pick, place)
-            return pick, place, taken
+            return pick, place
         except SimInputError:  # the pick missed the towel or left the workspace: draw again
             continue
     return None
@@ -206,12 +280,13 @@ _CELLS: dict = {}
 
 
 def _cell_for(grid):
-    """One simulated cell per worker process (building the scene and renderers costs ~1 s)."""
+    """One simulated cell per worker process (building the scene and renderers costs ~1 s; a reset
+    whose towel differs in size from the last one's builds them again)."""
     if grid not in _CELLS:
         from sim_bridge.cell import SimCell
         from sim_bridge.oracle import sim_config_for
 
-        _CELLS[grid] = SimCell(sim_config_for(grid))
+        _CELLS[grid] = SimCell(sim_config_for(grid, training=True))  # every range of sim.yaml
     return _CELLS[grid]
 
 
@@ -241,33 +316,58 @@ def generate(folder, n_shards: int, config: GenerationConfig, seed: int = 0, wor
     return _generate_with_ray(folder, n_shards, make_shard, ray_address, progress)
 
 
+def _run_shard(make_shard, index: int, path: Path) -> None:
+    """A Ray task: one shard (``ray.remote`` takes functions, not the partial itself)."""
+    make_shard(index, path)
+
+
+def _ray_runtime_env() -> dict:
+    """The workers run the driver's code with the driver's config files: its package's folder first
+    on their path and its config folder (both must be storage every node sees, as the output is)."""
+    import os
+
+    import defnet_core
+    from defnet_core.config import config_dir
+
+    env = {"PYTHONPATH": str(Path(defnet_core.__file__).resolve().parent.parent),
+           "DEFNET_CONFIG_DIR": str(config_dir().resolve())}
+    if "MUJOCO_GL" in os.environ:  # the offscreen renderer the driver uses
+        env["MUJOCO_GL"] = os.environ["MUJOCO_GL"]
+    return {"env_vars": env}
+
+
 def _generate_with_ray(folder, n_shards: int, make_shard, address: str, progress: bool) -> list[Path]:
     """The same shards as tasks on a Ray cluster; ``folder`` must be storage every node sees."""
     try:
         import ray
     except ImportError as exc:
-        raise ShardError("--ray needs the optional dependency ray (pip install 'ray[default]'), "
-                         "installed on every node of the cluster") from exc
+        raise ShardError("--ray needs ray (requirements.txt), installed on every node of the cluster") from exc
     from tqdm import tqdm
 
     from defnet_core.data.shards import check_shard, missing_shard_indices
 
-    ray.init(address=address)
-    task = ray.remote(make_shard)
-    pending = {task.remote(index, shard_path(folder, index)): index for index in missing_shard_indices(folder, n_shards)}
-    failures = {}
-    with tqdm(total=len(pending), unit="shard", disable=not progress) as bar:
-        while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
-            index = pending.pop(done[0])
-            try:
-                ray.get(done[0])
-                reason = check_shard(shard_path(folder, index))
-            except Exception as exc:  # noqa: BLE001 - reported below, the other shards go on
-                reason = repr(exc)
-            if reason is not None:
-                failures[index] = reason
-            bar.update(1)
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    folder = Path(folder).resolve()
+    ray.init(address=address, runtime_env=_ray_runtime_env())
+    try:
+        task = ray.remote(_run_shard)
+        pending = {task.remote(make_shard, index, shard_path(folder, index)): index
+                   for index in missing_shard_indices(folder, n_shards)}
+        failures = {}
+        with tqdm(total=len(pending), unit="shard", disable=not progress) as bar:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                index = pending.pop(done[0])
+                try:
+                    ray.get(done[0])
+                    reason = check_shard(shard_path(folder, index))
+                except Exception as exc:  # noqa: BLE001 - reported below, the other shards go on
+                    reason = repr(exc)
+                if reason is not None:
+                    failures[index] = reason
+                bar.update(1)
+    finally:
+        ray.shutdown()  # disconnects this driver; the cluster stays up
     if failures:
         raise ShardError(f"{len(failures)} shard(s) failed: " + "; ".join(f"{i}: {r}" for i, r in sorted(failures.items())))
     return [shard_path(folder, index) for index in range(n_shards)]

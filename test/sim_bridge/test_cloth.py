@@ -20,9 +20,10 @@ def small_config(**cloth) -> SimConfig:
 
 
 def fixed_config(**cloth) -> SimConfig:
-    """A small towel with no randomisation: centred and square to the table."""
+    """A small 0.30 m towel with no randomisation: centred and square to the table."""
+    fields = {"side_x_m": 0.30, "side_y_m": 0.30, **cloth}
     return small_config(start_offset_m=0.0, start_yaw_rad=0.0, mass_kg=(0.1, 0.1), friction=(1.0, 1.0),
-                        edge_damping=(0.001, 0.001), **cloth)
+                        edge_damping=(0.001, 0.001), **fields)
 
 
 @pytest.fixture(scope="module")
@@ -33,7 +34,12 @@ def sim():
 # --- config ---------------------------------------------------------------------------------------
 def test_shipped_config_loads_and_rejects_unknown_and_bad_fields(tmp_path):
     config = SimConfig.load()
-    assert config.cloth.grid_shape == (25, 25) and config.cloth.side_x_m == pytest.approx(0.30)
+    assert config.cloth.grid_shape == (25, 25)
+    # the training ranges: sides 0.25-0.40 m within 1.5:1, yaw +-0.3 rad, depth noise 1-3 mm
+    assert config.cloth.side_x_m == config.cloth.side_y_m == (0.25, 0.40) and config.cloth.max_aspect_ratio == 1.5
+    assert config.cloth.start_yaw_rad == 0.3 and config.sensor.depth_sigma_mm == (1.0, 3.0)
+    # the evaluation's trials: the paper's 0.30 m square, the training data's yaw range
+    assert (config.trials.side_x_m, config.trials.side_y_m, config.trials.start_yaw_rad) == (0.30, 0.30, None)
     path = tmp_path / "sim.yaml"
     path.write_text("cloth:\n  vertices_x: 10\n  stifness: 3\n")
     with pytest.raises(ConfigError, match="stifness"):
@@ -44,6 +50,17 @@ def test_shipped_config_loads_and_rejects_unknown_and_bad_fields(tmp_path):
         ClothConfig(vertices_y=2)
     with pytest.raises(ConfigError, match="timestep_s"):
         from_dict(SimConfig, {"physics": {"timestep_s": float("nan")}})
+    # a side given as one number is fixed; a pair no towel within the aspect ratio fits is refused
+    path.write_text("cloth:\n  side_x_m: 0.35\n  side_y_m: [0.30, 0.40]\n")
+    assert SimConfig.load(path).cloth.side_x_m == (0.35, 0.35) and SimConfig.load(path).cloth.side_y_m == (0.30, 0.40)
+    with pytest.raises(ConfigError, match=r"side_x_m \(0\.3, 0\.3\) and side_y_m \(0\.5, 0\.5\).*max_aspect_ratio 1\.5"):
+        from_dict(SimConfig, {"cloth": {"side_x_m": 0.30, "side_y_m": 0.50}})
+    with pytest.raises(ConfigError, match=r"side_y_m must be a range.*\(0\.4, 0\.3\)"):
+        from_dict(SimConfig, {"cloth": {"side_y_m": [0.40, 0.30]}})
+    with pytest.raises(ConfigError, match="sensor.*depth_sigma_mm"):
+        from_dict(SimConfig, {"sensor": {"depth_sigma_mm": [3.0, 1.0]}})
+    with pytest.raises(ConfigError, match="side_x_m must be a number in \\[0.02, 2.0\\], got 'big'"):
+        from_dict(SimConfig, {"trials": {"side_x_m": "big"}})
 
 
 # --- the towel --------------------------------------------------------------------------------------
@@ -123,12 +140,85 @@ def test_randomised_start_stays_within_its_ranges(sim):
         np.testing.assert_allclose(sim.model.body_mass[sim.model.flex_vertbodyid].sum(), sim.mass_kg)
 
 
+# --- towel sizes drawn per reset ------------------------------------------------------------------
+def sized_config(**cloth) -> SimConfig:
+    """A 6 x 6 towel (cheap to rebuild) with the shipped size ranges unless ``cloth`` says otherwise."""
+    return small_config(vertices_x=6, vertices_y=6, **cloth)
+
+
+def test_drawn_sides_lie_in_their_ranges_within_the_aspect_ratio():
+    cloth = SimConfig.load().cloth
+    sides = np.array([cloth.draw_sides(np.random.default_rng(seed)) for seed in range(2000)])
+    assert sides.min() >= 0.25 and sides.max() <= 0.40
+    assert (sides.max(axis=1) / sides.min(axis=1)).max() <= 1.5
+    # the whole range is drawn: both ends come within 5 mm, and rectangles near 1.5:1 occur
+    assert sides.min(axis=0).max() < 0.255 and sides.max(axis=0).min() > 0.395
+    assert (sides.max(axis=1) / sides.min(axis=1)).max() > 1.45
+    # ranges of width 0 give their value exactly; a 0.30 x 0.40 towel is within 1.5:1
+    fixed = dataclasses.replace(cloth, side_x_m=(0.30, 0.30), side_y_m=(0.40, 0.40))
+    assert fixed.draw_sides(np.random.default_rng(1)) == (0.30, 0.40) and fixed.fixed_size
+    # 0.2-0.3 x 0.5-0.6 at 2.5:1 at most: side_x is drawn from 0.2-0.3, side_y from x's admissible part
+    narrow = dataclasses.replace(cloth, side_x_m=(0.2, 0.3), side_y_m=(0.5, 0.6), max_aspect_ratio=2.5)
+    for seed in range(200):
+        x, y = narrow.draw_sides(np.random.default_rng(seed))
+        assert 0.2 <= x <= 0.3 and 0.5 <= y <= 0.6 and y / x <= 2.5 + 1e-12
+    assert narrow.nominal_sides() == pytest.approx((0.25, 0.55))
+
+
+def test_a_reset_of_another_size_rebuilds_and_the_same_seed_gives_identical_particles():
+    sim = ClothSim(sized_config(), WORKSPACE, seed=3)
+    assert sim.builds == 1
+    first_sides, first = sim.side_m, sim.particles()
+    sim.reset(4)
+    assert sim.side_m != first_sides and sim.builds == 2          # another size: a new scene
+    model = sim.model
+    sim.reset(4)
+    assert sim.builds == 2 and sim.model is model                 # the same size: the same scene
+    sim.reset(3)                                                  # back to seed 3's size: rebuilt
+    assert sim.builds == 3 and sim.side_m == first_sides
+    np.testing.assert_array_equal(sim.particles(), first)
+    np.testing.assert_array_equal(ClothSim(sized_config(), WORKSPACE, seed=3).particles(), first)
+
+
+def test_a_fixed_size_never_rebuilds():
+    sim = ClothSim(sized_config(side_x_m=0.30, side_y_m=0.40), WORKSPACE, seed=0)
+    model = sim.model
+    for seed in range(1, 6):
+        sim.reset(seed)
+        assert sim.model is model and sim.side_m == (0.30, 0.40)
+    assert sim.builds == 1
+
+
+@pytest.mark.parametrize("seed", [0, 5])
+def test_a_flat_towel_of_a_drawn_size_covers_side_x_times_side_y(seed):
+    sim = ClothSim(small_config(), WORKSPACE, seed=seed)
+    side_x, side_y = sim.side_m
+    assert 0.25 <= side_x <= 0.40 and 0.25 <= side_y <= 0.40 and max(sim.side_m) / min(sim.side_m) <= 1.5
+    # the particles in the towel's own frame (undo the start offset and yaw): a side_x x side_y grid
+    xy = sim.particles_table()[:, :2] - sim.start_offset_xy
+    c, s = np.cos(sim.start_yaw), np.sin(sim.start_yaw)
+    local = xy @ np.array([[c, -s], [s, c]])
+    np.testing.assert_allclose(np.ptp(local, axis=0), [side_x, side_y], atol=2e-3)
+    # the grid's area (shoelace over its outline) is side_x * side_y
+    nx, ny = sim.grid_shape
+    index = np.arange(nx * ny).reshape(nx, ny)
+    outline = np.concatenate([index[:, 0], index[-1, 1:], index[-2::-1, -1], index[0, -2:0:-1]])
+    x, y = xy[outline].T
+    area = 0.5 * abs(np.dot(x, np.roll(y, 1)) - np.dot(y, np.roll(x, 1)))
+    assert area == pytest.approx(side_x * side_y, rel=0.01)
+    # start_pose_xy and the material coordinates follow the drawn size
+    np.testing.assert_allclose(sim.particles_table()[:, :2], sim.start_pose_xy(sim.material_coords()), atol=1e-3)
+    corner = sim.start_pose_xy((1.0, 1.0)) - sim.start_pose_xy((0.0, 0.0))
+    assert np.linalg.norm(corner) == pytest.approx(np.hypot(side_x, side_y))
+
+
 # --- folding --------------------------------------------------------------------------------------
 @pytest.mark.parametrize("place_st", [(0.5, 0.5), (1.0, 1.0)], ids=["corner_in", "diagonal"])
 def test_a_fold_lays_the_flap_on_top_of_the_lower_layer(place_st):
     # 16 x 16: on coarser grids a few vertices at the ends of a diagonal crease sink into the lower
     # layer (triangles that share a vertex do not collide with each other)
-    sim = ClothSim(small_config(vertices_x=16, vertices_y=16), WORKSPACE, seed=4)
+    # a square (a rectangle's corner folded onto the opposite one overhangs the lower layer)
+    sim = ClothSim(small_config(vertices_x=16, vertices_y=16, side_x_m=0.30, side_y_m=0.30), WORKSPACE, seed=4)
     layer = sim.config.cloth.layer_height_m
     flat = sim.particles_table()
     pick, place = sim.start_pose_xy((0.0, 0.0)), sim.start_pose_xy(place_st)
