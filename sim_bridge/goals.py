@@ -2,6 +2,22 @@
 
 The file format is documented at the top of ``config/goals.yaml`` and in the README. A goal file is
 validated as a whole when it is loaded; every error names the file, the goal and the field.
+
+Every goal has a fold family that tables can group by, derived from its folds. Each fold is of one
+kind (:func:`fold_kind`), by where its pick and place lie in (s, t), each within ``KIND_TOLERANCE``
+of the named point:
+
+- ``corner_to_centre``: a corner onto the centre;
+- ``corner_to_edge``: a corner onto the middle of an edge it does not touch;
+- ``corner_to_corner``: a corner onto the opposite corner (a triangle);
+- ``half_fold``: an edge's middle onto the opposite edge's middle;
+- ``other``: anything else (a crease's corner folded in, a corner onto an adjacent one, ...).
+
+The first fold names the goal's family (:func:`goal_family`): ``corners_in``, ``corner_to_edge``,
+``triangle`` or ``half_fold``. A later fold of another kind than the first makes it ``mixed``,
+except a corner onto the centre, which any family may add on top of its first fold; a goal whose
+first fold is ``other`` is ``mixed`` too. So a triangle with corners folded in is a triangle, a half
+fold folded in half again a half fold, a half fold with its crease's corners folded in mixed.
 """
 
 from __future__ import annotations
@@ -18,6 +34,18 @@ PICK_RANGE = (0.0, 1.0)    # a grasp must be on the towel
 PLACE_RANGE = (-0.5, 1.5)  # a place may lie beyond the towel's edge
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_\-]*$")
 
+FOLD_KINDS = ("corner_to_centre", "corner_to_edge", "corner_to_corner", "half_fold", "other")
+FAMILIES = ("corners_in", "corner_to_edge", "triangle", "half_fold", "mixed")
+# A pick or place within this of a corner, an edge's middle or the centre is at it: 3 cm on the
+# 0.30 m towel, 2.5 standard deviations of the data generator's place noise (0.04), and far below
+# the 0.5 between any two of those points, so no fold is of two kinds.
+KIND_TOLERANCE = 0.1
+_CORNERS = ((0.0, 0.0), (1.0, 0.0), (1.0, 1.0), (0.0, 1.0))
+_EDGE_MIDDLES = ((0.5, 0.0), (1.0, 0.5), (0.5, 1.0), (0.0, 0.5))
+_CENTRE = (0.5, 0.5)
+_FAMILY_OF_FIRST_KIND = {"corner_to_centre": "corners_in", "corner_to_edge": "corner_to_edge",
+                         "corner_to_corner": "triangle", "half_fold": "half_fold"}
+
 
 class GoalError(ConfigError):
     """A goal file, goal or goal name is invalid."""
@@ -31,12 +59,57 @@ class Fold:
     place: tuple[float, float]
 
 
+def _at(point, target) -> bool:
+    return math.dist(point, target) <= KIND_TOLERANCE
+
+
+def fold_kind(fold: Fold) -> str:
+    """The kind of ``fold`` (one of FOLD_KINDS), by its pick and place in (s, t); see the module's
+    docstring."""
+    for cs, ct in _CORNERS:
+        if _at(fold.pick, (cs, ct)):
+            if _at(fold.place, _CENTRE):
+                return "corner_to_centre"
+            if _at(fold.place, (1 - cs, 1 - ct)):
+                return "corner_to_corner"
+            # the middles of the two edges the corner does not touch
+            if _at(fold.place, (0.5, 1 - ct)) or _at(fold.place, (1 - cs, 0.5)):
+                return "corner_to_edge"
+            return "other"
+    for ms, mt in _EDGE_MIDDLES:
+        if _at(fold.pick, (ms, mt)):
+            return "half_fold" if _at(fold.place, (1 - ms, 1 - mt)) else "other"
+    return "other"
+
+
+def goal_family(kinds) -> str:
+    """The family (one of FAMILIES) of a goal whose folds are of ``kinds`` in order: the first fold's,
+    unless a later fold is of another kind than it and not a corner onto the centre (then mixed)."""
+    kinds = tuple(kinds)
+    if not kinds:
+        raise ValueError("a goal has at least one fold")
+    first = kinds[0]
+    if first in _FAMILY_OF_FIRST_KIND and all(kind in (first, "corner_to_centre") for kind in kinds[1:]):
+        return _FAMILY_OF_FIRST_KIND[first]
+    return "mixed"
+
+
 @dataclass(frozen=True)
 class Goal:
     name: str
     tier: int
     folds: tuple[Fold, ...]
     description: str = ""
+
+    @property
+    def fold_kinds(self) -> tuple[str, ...]:
+        """Each fold's kind (fold_kind), in order."""
+        return tuple(fold_kind(fold) for fold in self.folds)
+
+    @property
+    def family(self) -> str:
+        """The goal's fold family (goal_family of its fold kinds)."""
+        return goal_family(self.fold_kinds)
 
 
 def _point(value, field: str, bounds: tuple[float, float], where: str) -> tuple[float, float]:
