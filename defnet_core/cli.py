@@ -17,10 +17,11 @@ def _goals(args) -> int:
     from sim_bridge.goals import GoalLibrary
 
     library = GoalLibrary.load(args.goals)
+    width = max(len(name) for name in library.goals)
     for tier, goals in library.by_tier().items():
         print(f"tier {tier}:")
-        for goal in goals:
-            print(f"  {goal.name:28s} {goal.description}")
+        for goal in goals:  # the family: sim_bridge/goals.py's goal_family of the goal's folds
+            print(f"  {goal.name:{width}s}  {goal.family:14s}  {goal.description}")
     return 0
 
 
@@ -68,6 +69,18 @@ def _policy_flags(args) -> dict:
     return {name: getattr(args, name) for name in POLICY_FIELDS if getattr(args, name, None) is not None}
 
 
+def _towel_sides(text: str) -> tuple[float, float]:
+    """'0.35' -> (0.35, 0.35); '0.30x0.40' -> (0.30, 0.40) (side along table +x, then +y)."""
+    try:
+        sides = tuple(float(part) for part in text.lower().split("x"))
+    except ValueError:
+        sides = ()
+    if len(sides) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"--towel must be SIDE or SIDExSIDE in metres (e.g. 0.35 or 0.30x0.40), "
+                                         f"got {text!r}")
+    return sides * 2 if len(sides) == 1 else sides
+
+
 def _eval(args) -> int:
     import logging
 
@@ -81,7 +94,8 @@ def _eval(args) -> int:
     methods = {} if args.methods is None else {"methods": tuple(m.strip() for m in args.methods.split(",") if m.strip())}
     config = EvalConfig(out_dir=args.out, goals_path=args.goals, protocol=args.protocol, trials=args.trials,
                         model_dir=args.model or str(default_model_dir()),
-                        workers=args.workers, grid=args.grid, seed=args.seed, max_steps=args.max_steps,
+                        workers=args.workers, grid=args.grid, towel=args.towel, seed=args.seed,
+                        max_steps=args.max_steps,
                         figures=not args.no_figures, **methods,
                         **_policy_flags(args))
     try:
@@ -260,6 +274,8 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--model", default=None, help="model folder (default: the shipped models/default)")
     evaluate.add_argument("--workers", type=int, default=1, help="worker processes (default 1)")
     evaluate.add_argument("--grid", type=int, default=None, help="cloth vertices per side (default: config/sim.yaml)")
+    evaluate.add_argument("--towel", type=_towel_sides, default=None, metavar="SIDE[xSIDE]",
+                          help="the trials' towel in metres, e.g. 0.35 or 0.30x0.40 (default: config/sim.yaml's trials)")
     evaluate.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
     evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
     evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")

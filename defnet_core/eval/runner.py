@@ -66,6 +66,7 @@ class EvalConfig:
     model_dir: str = "models/default"  # the CLI passes config.default_model_dir()
     workers: int = 1
     grid: int | None = None  # cloth vertices per side; None: config/sim.yaml's
+    towel: tuple[float, float] | None = None  # the trials' towel (side_x, side_y) in m; None: config/sim.yaml's trials
     seed: int = 0
     max_steps: int | None = None  # None: twice the goal's tier
     min_action_px: float = 10.0
@@ -87,6 +88,10 @@ class EvalConfig:
         require(self.grid is None or (isinstance(self.grid, int) and 3 <= self.grid <= 64),
                 f"grid must be None or an int in [3, 64], got {self.grid!r}")
         require(isinstance(self.seed, int) and self.seed >= 0, f"seed must be an int >= 0, got {self.seed!r}")
+        if self.towel is not None:
+            object.__setattr__(self, "towel", tuple(float(v) for v in self.towel))
+            require(len(self.towel) == 2 and all(math.isfinite(v) and 0.1 <= v <= 0.45 for v in self.towel),
+                    f"towel must be two sides in [0.1, 0.45] m (the 0.5 m workspace), got {self.towel!r}")
         require(self.max_steps is None or (isinstance(self.max_steps, int) and self.max_steps >= 1),
                 f"max_steps must be None or an int >= 1, got {self.max_steps!r}")
         require(isinstance(self.min_action_px, (int, float)) and math.isfinite(self.min_action_px)
@@ -126,7 +131,7 @@ class SimEnv:
         return self.cell.observe()
 
     def execute(self, pick_xy, place_xy):
-        from defnet_core.policy import ActionRejected
+        from defnet_core.iim import ActionRejected
         from sim_bridge.cloth import SimInputError
 
         try:
@@ -171,7 +176,7 @@ def goal_state_job(job: tuple[str, int | None]) -> tuple[str, int | None, str | 
     else:
         try:
             if trial is None:
-                state = make_goal_state(goal, sim_config_for(config.grid))
+                state = make_goal_state(goal, sim_config_for(config.grid, towel=config.towel))
             else:
                 _WORKER["cell"].reset(seed)
                 state = execute_goal(_WORKER["cell"], goal).final
@@ -220,7 +225,7 @@ def _init_worker(config: EvalConfig) -> None:
     torch.set_num_threads(1)  # parallelism is over processes
     _WORKER.clear()
     _WORKER["config"] = config
-    _WORKER["cell"] = SimCell(sim_config_for(config.grid))
+    _WORKER["cell"] = SimCell(sim_config_for(config.grid, towel=config.towel))
     _WORKER["library"] = GoalLibrary.load(config.goals_path)
     _WORKER["policy"] = (DeFNetPolicy.load(config.model_dir, config.policy_config())
                          if NEEDS_MODEL & set(config.methods) else None)
@@ -323,7 +328,7 @@ def _check_run_settings(config: EvalConfig) -> None:
 
     settings = {"format": RUN_FORMAT, "protocol": config.protocol, "seed": config.seed, "max_steps": config.max_steps,
                 **config.policy_settings(),
-                "sim": dataclasses.asdict(sim_config_for(config.grid)),
+                "sim": dataclasses.asdict(sim_config_for(config.grid, towel=config.towel)),
                 "model": _model_fingerprint(config.model_dir) if NEEDS_MODEL & set(config.methods) else None}
     path = Path(config.out_dir) / "run.json"
     if path.is_file():

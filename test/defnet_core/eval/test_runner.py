@@ -151,17 +151,24 @@ def test_a_failing_episode_is_recorded_and_the_rest_go_on(tmp_path, goals_file, 
 def test_the_cli_runs_worker_processes(tmp_path, goals_file, capsys):
     out = tmp_path / "eval"
     rc = main(["eval", "--goals", str(goals_file), "--methods", "oracle,random", "--trials", "1", "--out", str(out),
-               "--grid", "9", "--workers", "2", "--no-figures"])
+               "--grid", "9", "--workers", "2", "--no-figures", "--towel", "0.35"])
     assert rc == 0
     assert "4 episode(s) run, 0 already finished, 2 failed" in capsys.readouterr().out
     records = load_records(out)
     assert sorted((r["method"], r["goal"], r["status"]) for r in records) == [
         ("oracle", "my_corner", "ok"), ("oracle", "off_the_table", "failed"),
         ("random", "my_corner", "ok"), ("random", "off_the_table", "failed")]
-    assert json.loads((out / "run.json").read_text())["model"] is None  # no learned method: no model needed
+    stored = json.loads((out / "run.json").read_text())
+    assert stored["model"] is None  # no learned method: no model needed
+    assert stored["sim"]["cloth"]["side_x_m"] == stored["sim"]["cloth"]["side_y_m"] == [0.35, 0.35]
 
 
 def test_bad_requests_are_clear_errors(tmp_path, goals_file, capsys):
+    with pytest.raises(ConfigError, match=r"towel must be two sides in \[0.1, 0.45\] m .*got \(0.3, 0.6\)"):
+        config(tmp_path / "r", goals_file, tmp_path, towel=(0.3, 0.6))
+    with pytest.raises(SystemExit):
+        main(["eval", "--towel", "0.3x0.4x0.5", "--out", str(tmp_path / "t")])
+    assert "--towel must be SIDE or SIDExSIDE in metres (e.g. 0.35 or 0.30x0.40), got '0.3x0.4x0.5'" in capsys.readouterr().err
     with pytest.raises(ConfigError, match="place_radius_px must be a finite number >= 0 px, got -1.0"):
         config(tmp_path / "r", goals_file, tmp_path, place_radius_px=-1.0)
     with pytest.raises(ConfigError, match="place_gain must be a finite number > 0, got 0.0"):
