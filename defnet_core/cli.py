@@ -63,10 +63,15 @@ def _bench(args) -> int:
 
 def _policy_flags(args) -> dict:
     """The policy settings (the eval's POLICY_FIELDS) the verb has flags for and the command line gave;
-    the ones left out keep PolicyConfig's defaults."""
+    the ones left out keep the ``--policy`` preset's (PolicyConfig's defaults, or the paper's)."""
     from defnet_core.eval.runner import POLICY_FIELDS
+    from defnet_core.policy import PolicyConfig
 
-    return {name: getattr(args, name) for name in POLICY_FIELDS if getattr(args, name, None) is not None}
+    given = {name: getattr(args, name) for name in POLICY_FIELDS if getattr(args, name, None) is not None}
+    if getattr(args, "policy", "default") == "paper":
+        paper = PolicyConfig.paper()
+        given = {**{name: getattr(paper, name) for name in POLICY_FIELDS}, **given}
+    return given
 
 
 def _towel_sides(text: str) -> tuple[float, float]:
@@ -279,6 +284,9 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--seed", type=int, default=0, help="base seed of the trials (default 0)")
     evaluate.add_argument("--max-steps", type=int, default=None, help="action cap per episode (default: 2 x the goal's tier)")
     evaluate.add_argument("--min-action-px", type=float, default=10.0, help="shorter actions stop the IIM (default 10)")
+    evaluate.add_argument("--policy", choices=("default", "paper"), default="default",
+                          help="the policy settings the flags below start from: this project's defaults, or the "
+                               "paper's DeFNet (PolicyConfig.paper: no heuristics, no action budget)")
     evaluate.add_argument("--extra-actions", type=int, default=None,
                           help="the IIM's action budget: the first plan's steps + this many; once those steps "
                                "are spent a replan is followed only if it fits in the rest (default 1)")

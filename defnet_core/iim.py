@@ -113,12 +113,12 @@ def empty_plan_detail(start_node: int) -> str:
     return f"start node {start_node} is the goal node"
 
 
-def over_budget(first_steps: int | None, actions: int, extra_actions: int, plan_steps: int) -> str | None:
+def over_budget(first_steps: int | None, actions: int, extra_actions: int | None, plan_steps: int) -> str | None:
     """The detail of the ``action_budget`` stop, else None: once the episode's first plan of
     ``first_steps`` is spent (``actions`` executed >= it; None: no plan yet), a plan of
     ``plan_steps`` is followed only if it fits in what is left of the first plan's steps plus
-    ``extra_actions``."""
-    if first_steps is None or actions < first_steps:
+    ``extra_actions`` (None: no budget, the paper's IIM)."""
+    if extra_actions is None or first_steps is None or actions < first_steps:
         return None
     left = first_steps + extra_actions - actions
     if plan_steps <= left:
@@ -167,7 +167,8 @@ class IIMRun:
     than the first plan.
     """
 
-    def __init__(self, max_steps: int, min_action_px: float, extra_actions: int, episode: Episode | None = None):
+    def __init__(self, max_steps: int, min_action_px: float, extra_actions: int | None,
+                 episode: Episode | None = None):
         require(isinstance(max_steps, int) and not isinstance(max_steps, bool) and max_steps >= 1,
                 f"max_steps must be an int >= 1, got {max_steps!r}")
         self.max_steps = max_steps

@@ -58,7 +58,7 @@ class PolicyConfig:
     skip_reached_subgoals: bool = True  # FAM: act towards the plan's first sub-goal not yet reached (act_on_plan)
     sharpen_subgoals_m: float = 0.003  # FPM: decoded sub-goals take the start's / goal's heights within this (sharpen_subgoal)
     max_steps: int = 8  # IIM cap: twice the largest tier of the shipped goals
-    extra_actions: int = 1  # IIM action budget: the first plan's steps + this many (defnet_core.iim)
+    extra_actions: int | None = 1  # IIM action budget: the first plan's steps + this many (defnet_core.iim); None: none
     keep_plan: bool = True  # IIM: a replan longer than the rest of the plan acted on gives way to it (iim.kept_plan)
     goal_place: bool = True  # FAM: a fold the goal shows left alone is placed by the goal's flow (act_on_plan)
     seed: int = 0  # of the draw among shortest paths; defnet_core.iim.run_iim restarts it every episode
@@ -85,8 +85,9 @@ class PolicyConfig:
                 f"sharpen_subgoals_m must be a number in [0, 0.05) m, got {self.sharpen_subgoals_m!r}")
         require(isinstance(self.max_steps, int) and not isinstance(self.max_steps, bool) and self.max_steps >= 1,
                 f"max_steps must be an int >= 1, got {self.max_steps!r}")
-        require(isinstance(self.extra_actions, int) and not isinstance(self.extra_actions, bool)
-                and self.extra_actions >= 0, f"extra_actions must be an int >= 0, got {self.extra_actions!r}")
+        require(self.extra_actions is None or (isinstance(self.extra_actions, int)
+                                                and not isinstance(self.extra_actions, bool) and self.extra_actions >= 0),
+                f"extra_actions must be None (no action budget) or an int >= 0, got {self.extra_actions!r}")
         require(isinstance(self.seed, int) and not isinstance(self.seed, bool) and self.seed >= 0,
                 f"seed must be an int >= 0, got {self.seed!r}")
         require(isinstance(self.device, str) and (self.device == "cpu" or self.device.startswith("cuda")),
@@ -95,6 +96,18 @@ class PolicyConfig:
                                                   and math.isfinite(self.mask_threshold_m)
                                                   and 0 < self.mask_threshold_m < 0.1),
                 f"mask_threshold_m must be None or in (0, 0.1) m, got {self.mask_threshold_m!r}")
+
+
+    @classmethod
+    def paper(cls, **overrides) -> "PolicyConfig":
+        """The paper's DeFNet: the FAM acts towards the plan's first sub-goal as decoded, with the place
+        at the pick plus the flow read there (FabricFlowNet's), and the IIM replans after every action
+        and follows the replan until the plan is empty, the action too short or ``max_steps``
+        (Sec. "Iterative interactive module"); none of this project's heuristics."""
+        settings = dict(place_radius_px=0.0, place_gain=1.0, flip_average=False, skip_reached_subgoals=False,
+                        sharpen_subgoals_m=0.0, extra_actions=None, keep_plan=False, goal_place=False)
+        settings.update(overrides)
+        return cls(**settings)
 
 
 @dataclass

@@ -70,7 +70,7 @@ class EvalConfig:
     seed: int = 0
     max_steps: int | None = None  # None: twice the goal's tier
     min_action_px: float = 10.0
-    extra_actions: int = PolicyConfig.extra_actions  # the IIM's action budget: first plan's steps + this
+    extra_actions: int | None = PolicyConfig.extra_actions  # the IIM's action budget: first plan's steps + this
     place_radius_px: float = PolicyConfig.place_radius_px  # the FAM's place: the largest flow within this of the pick
     place_gain: float = PolicyConfig.place_gain  # the FAM's place: pick + this times the flow read there
     flip_average: bool = PolicyConfig.flip_average  # the FAM's flow averaged over the image's mirror flips

@@ -70,6 +70,14 @@ def test_a_replan_that_does_not_fit_in_the_budget_ends_the_run():
     assert drive(run, [2, 1, 1], [30.0]).reason == "action_budget" and run.actions_executed == 2
 
 
+def test_without_a_budget_the_run_follows_every_replan_until_max_steps():
+    # the paper's IIM (extra_actions None): one-step replans forever, stopped by max_steps alone
+    assert over_budget(1, 5, None, 3) is None
+    run = IIMRun(max_steps=4, min_action_px=10.0, extra_actions=None)
+    assert drive(run, [1, 3], [30.0]) == Stop("max_steps", "4 action(s) executed")
+    assert run.actions_executed == 4
+
+
 def test_an_action_shorter_than_the_threshold_ends_the_run_unexecuted():
     run = IIMRun(max_steps=8, min_action_px=10.0, extra_actions=1)
     assert drive(run, [2], [30.0, 8.0]) == Stop("action_too_short", "8.0 px < 10.0 px")

@@ -509,3 +509,13 @@ def test_model_folder_errors_name_the_problem(models, chain, latents, tmp_path):
     wrong_dim = Roadmap(np.zeros((2, 7)), np.ones(2), np.array([[0, 1]]), np.ones(1), {}, 0.0, LSRConfig())
     with pytest.raises(PolicyModelError, match="the VAE's latents have 4 dimensions but the roadmap's 7"):
         make_policy(models, wrong_dim)
+
+
+def test_the_papers_preset_has_none_of_the_heuristics():
+    paper = PolicyConfig.paper()
+    assert (paper.place_radius_px, paper.place_gain, paper.sharpen_subgoals_m, paper.extra_actions) == (0.0, 1.0, 0.0, None)
+    assert not (paper.flip_average or paper.skip_reached_subgoals or paper.keep_plan or paper.goal_place)
+    assert paper.min_action_px == PolicyConfig().min_action_px == 10.0
+    assert PolicyConfig.paper(keep_plan=True).keep_plan is True  # one heuristic on top of the paper's
+    with pytest.raises(ConfigError, match="extra_actions must be None \\(no action budget\\) or an int >= 0, got -1"):
+        PolicyConfig(extra_actions=-1)

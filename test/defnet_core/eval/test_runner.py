@@ -151,7 +151,8 @@ def test_a_failing_episode_is_recorded_and_the_rest_go_on(tmp_path, goals_file, 
 def test_the_cli_runs_worker_processes(tmp_path, goals_file, capsys):
     out = tmp_path / "eval"
     rc = main(["eval", "--goals", str(goals_file), "--methods", "oracle,random", "--trials", "1", "--out", str(out),
-               "--grid", "9", "--workers", "2", "--no-figures", "--towel", "0.35"])
+               "--grid", "9", "--workers", "2", "--no-figures", "--towel", "0.35", "--policy", "paper",
+               "--keep-plan"])
     assert rc == 0
     assert "4 episode(s) run, 0 already finished, 2 failed" in capsys.readouterr().out
     records = load_records(out)
@@ -161,6 +162,9 @@ def test_the_cli_runs_worker_processes(tmp_path, goals_file, capsys):
     stored = json.loads((out / "run.json").read_text())
     assert stored["model"] is None  # no learned method: no model needed
     assert stored["sim"]["cloth"]["side_x_m"] == stored["sim"]["cloth"]["side_y_m"] == [0.35, 0.35]
+    # the paper's settings with one flag given on top of them
+    assert (stored["extra_actions"], stored["place_radius_px"], stored["goal_place"], stored["keep_plan"]) == \
+        (None, 0.0, False, True)
 
 
 def test_bad_requests_are_clear_errors(tmp_path, goals_file, capsys):
