@@ -11,6 +11,8 @@ search, all shortest paths of several hops and decoding intermediate nodes. Obse
 - ``iim_step``: one iteration of defnet_core.iim.run_iim (plan, act, execute, observe and the episode's
   bookkeeping) over an environment whose execute and observe cost nothing;
 - ``plan`` and ``act`` alone;
+- ``flownet``: one FlowNet forward pass on one (current, sub-goal) pair, the unit a step's cost is
+  made of: ``step_flownet_ratio`` (step's median over its) holds on a slower or faster host;
 - ``goal_place``: the one FlowNet pass a step adds where its fold is placed by the goal's flow
   (act_on_plan's ``goal_place``);
 - ``step_goal_place``: a whole step that takes that rule: the plan, then act_on_plan over the first
@@ -129,7 +131,14 @@ def bench_policy(nodes: int = 1000, repeats: int = 50, seed: int = 0) -> dict:
                "roadmap_edges": policy.roadmap.graph.number_of_edges(), "path_nodes": len(plan.path),
                "n_shortest_paths": plan.n_shortest_paths, "repeats": repeats}
     pick_uv = policy.act(start, plan.subgoal(0)).pick_uv
+    pair = torch.from_numpy(np.stack([start.height, goal.height])[None])
+
+    def flownet_forward():
+        with torch.inference_mode():
+            policy.flownet(pair)
+
     timed = _timed_side_by_side({
+        "flownet": flownet_forward,
         "step": lambda: policy.step(start, goal),
         "step_goal_place": lambda: _step_taking_goal_place(policy, start, goal),
         "plan": lambda: policy.plan(start, goal),
@@ -138,6 +147,7 @@ def bench_policy(nodes: int = 1000, repeats: int = 50, seed: int = 0) -> dict:
     }, repeats)
     for name, ms in timed.items():
         figures.update(_figures(name, ms))
+    figures["step_flownet_ratio"] = round(float(np.median(timed["step"]) / np.median(timed["flownet"])), 2)
     figures["step_goal_place_ratio"] = round(float(np.median(timed["step_goal_place"]) / np.median(timed["step"])), 3)
     env = _FreeEnv(start)
     run_iim(policy, env, goal, max_steps=repeats + 1)
