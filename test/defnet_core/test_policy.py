@@ -265,10 +265,11 @@ def test_a_fold_left_alone_takes_its_place_from_the_goal_flow_at_its_pick(models
     towards_goal = policy.act_from_pick(states[0], goal, action.pick_uv, going_up)
     assert index == 0 and np.array_equal(action.pick_uv, towards_subgoal.pick_uv)
     np.testing.assert_array_equal(action.place_uv, towards_goal.place_uv)
-    # a goal two layers lower wherever there is cloth folds every flap again: the sub-goal's own action
-    refolded = np.where(one > 0, one - 0.016, 0).astype(np.float32)
-    _, action = policy.act_on_plan(states[0], np.stack([one, refolded]))
-    np.testing.assert_array_equal(action.place_uv, towards_subgoal.place_uv)
+    # a goal two layers lower than the sub-goal everywhere (the place included, wherever the FAM puts
+    # it) folds every flap again: the sub-goal's own action
+    raised = (one + 0.016).astype(np.float32)
+    _, action = policy.act_on_plan(states[0], np.stack([raised, one]))
+    np.testing.assert_array_equal(action.place_uv, policy.act(states[0], raised).place_uv)
     # the goal itself (the plan's last sub-goal) and the rule off: the FAM's action towards it
     _, action = make_policy(models, chain, min_action_px=0.0, goal_place=False).act_on_plan(states[0], np.stack([one, goal]))
     np.testing.assert_array_equal(action.place_uv, towards_subgoal.place_uv)
@@ -473,7 +474,7 @@ def test_policy_config_is_validated():
         PolicyConfig(max_steps=0)
     with pytest.raises(ConfigError, match="place_radius_px must be a finite number >= 0 px, got -2"):
         PolicyConfig(place_radius_px=-2)
-    with pytest.raises(ConfigError, match="extra_actions must be an int >= 0, got -1"):
+    with pytest.raises(ConfigError, match="extra_actions must be None \\(no action budget\\) or an int >= 0, got -1"):
         PolicyConfig(extra_actions=-1)
     with pytest.raises(ConfigError, match="device must be 'cpu' or 'cuda"):
         PolicyConfig(device="tpu")
@@ -517,5 +518,3 @@ def test_the_papers_preset_has_none_of_the_heuristics():
     assert not (paper.flip_average or paper.skip_reached_subgoals or paper.keep_plan or paper.goal_place)
     assert paper.min_action_px == PolicyConfig().min_action_px == 10.0
     assert PolicyConfig.paper(keep_plan=True).keep_plan is True  # one heuristic on top of the paper's
-    with pytest.raises(ConfigError, match="extra_actions must be None \\(no action budget\\) or an int >= 0, got -1"):
-        PolicyConfig(extra_actions=-1)

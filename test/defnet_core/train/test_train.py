@@ -44,16 +44,16 @@ def test_train_all_writes_a_complete_model_folder(trained_folder, tiny_data):
         assert record["file"] == f"{part}.pt"
         assert record["command"] == "defnet train all (test)"
         assert record["epochs"] == 2 and record["best_epoch"] in (1, 2)
-        assert record["data"]["transitions"] == 26 and record["data"]["episodes"] == 6
+        assert record["data"]["transitions"] == 34 and record["data"]["episodes"] == 6
         assert record["data"]["train_episodes"] + record["data"]["val_episodes"] == 6
         assert record["wall_time_s"] >= 0 and np.isfinite(record["validation"]["loss"])
         assert record["config"]["epochs"] == 2
         assert record["host"]["threads"] == torch.get_num_threads() and record["host"]["torch"] == torch.__version__
         assert record["host"]["cpu"]
-    # action pairs only for the FAM and the APM, all pairs for the VAE: 13 of the 26 are action pairs
-    assert model_card["vae"]["data"]["train_samples"] + model_card["vae"]["data"]["val_samples"] == 26
+    # action pairs only for the FAM and the APM, all pairs for the VAE: 17 of the 34 are action pairs
+    assert model_card["vae"]["data"]["train_samples"] + model_card["vae"]["data"]["val_samples"] == 34
     for part in ("flownet", "picknet", "apm"):
-        assert model_card[part]["data"]["train_samples"] + model_card[part]["data"]["val_samples"] == 13
+        assert model_card[part]["data"]["train_samples"] + model_card[part]["data"]["val_samples"] == 17
     assert model_card["vae"]["config"]["model"]["widths"] == [4, 8, 8, 8]
     assert model_card["lsr"]["file"] == "lsr.npz" and model_card["lsr"]["edges"] >= 1
     assert model_card["lsr"]["config"]["roadmap"]["tau_search"] == "plans"  # config/train.yaml's
@@ -343,7 +343,7 @@ def test_build_lsr_refuses_a_single_state_with_the_reason(scratch_folder, tiny_d
         vae.to_mean.weight.zero_()
         vae.to_mean.bias.zero_()
     save_checkpoint(scratch_folder / "vae.pt", "vae", vae, "test")
-    with pytest.raises(TrainingError, match=r"build-lsr on .*: cannot build a roadmap: all 28 latents are one single state"):
+    with pytest.raises(TrainingError, match=r"build-lsr on .*: cannot build a roadmap: all 44 latents are one single state"):
         build_lsr_from_config(tiny_data, scratch_folder)
 
 
