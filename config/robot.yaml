@@ -38,6 +38,14 @@ topic_backend:
   joint_state_timeout_s: 0.5        # on the node's clock (sim time when use_sim_time)
   joint_state_wall_timeout_s: 10.0  # on the wall clock: a simulator whose /clock froze
   poll_period_s: 0.01
+  # The stop: one point at the measured joints, zero velocity, time_from_start
+  # max(stop_time_min_s, 4 |v| / stop_deceleration_rad_s2), |v| the fastest joint's measured speed
+  # (the controller's cubic from (q, v) to (q, 0) decelerates at most 4 |v| / T): 0.48 s from the
+  # 1.2 rad/s transit speed, 0.1 s at rest.
+  stop_deceleration_rad_s2: 10.0
+  stop_time_min_s: 0.1
+  min_speed_scaling: 0.1            # deadlines stretch with the speed scaling down to this (10x)
+  require_program_running: true     # refuse / stop motions unless robot_program_running is true
 rtde_backend:
   host: 192.168.1.102
   rate_hz: 125.0                    # CB3 UR5
@@ -45,8 +53,9 @@ rtde_backend:
   gain: 300.0
   goal_tolerance_rad: 0.01
   goal_time_margin_s: 2.0
+  stop_deceleration_rad_s2: 10.0    # servoStop(a): the leading joint's deceleration
 gripper:
-  port: /dev/ttyUSB0
+  port: /dev/ttyUSB0                # or tcp://host:port: RTU frames over TCP (an RS-485 to Ethernet converter)
   baudrate: 115200
   unit_id: 1
   open_position: 1000

@@ -1,17 +1,22 @@
 """The UR5 and the PGE-50 in the simulated loop: joint trajectories executed in simulated time.
 
-What the real cell's drivers do, played on :class:`~sim_bridge.cloth.ClothSim` (issue 5 point 6): a
+What the real cell's drivers do, played on :class:`~sim_bridge.cloth.ClothSim`: a
 joint trajectory (what ur_robot_driver's ``scaled_joint_trajectory_controller`` accepts) is followed
 at the physics timestep, and at every step the simulated gripper (a mocap body) is put at the TCP
 that the UR5's forward kinematics gives for the interpolated joints. The cloth moves only because
 that gripper, carried by the arm, closed on it: nothing here takes a pick point.
 
 Trajectory semantics follow ros2_controllers' joint trajectory controller: a new trajectory replaces
-the one running; when its first point is later than its start the arm moves there from where it is;
-positions between points are cubic Hermite splines when velocities are given (linear otherwise); at
-the end the arm holds the last point; the empty trajectory means stop and hold.
+the one running; when its first point is later than its start the arm moves there from its current
+position and velocity (so a one-point trajectory at the current joints with zero velocity is the
+stop: the arm decelerates along that spline and holds); positions between points are cubic Hermite
+splines when velocities are given (linear otherwise); at the end the arm holds the last point. An
+empty trajectory is refused ("Empty trajectory received.") and the running one goes on, as is one
+stamped to start in the past that has already ended. As ur_robot_driver's scaled controller, the
+trajectory's time runs at ``speed_scaling`` (the pendant slider); while ``program_running`` is false
+(the External Control program stopped) the arm stands still and the trajectory does not advance.
 
-Speed (REFERENCE.md: speed is the simulator's main problem): the gripper has no geometry, so while
+Speed (the simulator's main cost): the gripper has no geometry, so while
 the cloth is quiet (ClothSim's own "settled": every vertex slower than ``quiet_speed_m_s`` for
 ``quiet_duration_s``) and the gripper neither moves a held vertex nor has just closed or opened, a
 physics step would change nothing; the loop's clock then advances without one
@@ -85,8 +90,10 @@ class RobotInTheLoop:
         self.time = sim.sim_time
         self.joints = kinematics.as_joints(home_joints, "home_joints").copy()
         self.joint_velocities = np.zeros(6)
+        self.speed_scaling = 1.0
+        self.program_running = True
         self._spline: _Spline | None = None
-        self._start_time = 0.0
+        self._elapsed = 0.0   # trajectory time since its start (negative before a stamped start)
         self.cloth_reset()
 
     # --- state ------------------------------------------------------------------------------------
@@ -112,7 +119,7 @@ class RobotInTheLoop:
     @property
     def busy(self) -> bool:
         """Something moves: the arm, the gripper, or the cloth (not yet settled)."""
-        return self.executing or self.gripper_moving or not self.cloth_quiet
+        return (self.executing and self.program_running) or self.gripper_moving or not self.cloth_quiet
 
     # --- commands ---------------------------------------------------------------------------------
     def follow(self, times, positions, velocities=None, joint_names=UR_JOINT_NAMES,
@@ -120,12 +127,10 @@ class RobotInTheLoop:
         """Start a trajectory (trajectory_msgs/JointTrajectory's content): ``times`` (N,) s from
         ``start_time`` (the loop's clock; None = now), ``positions`` (N, J) and optional
         ``velocities`` (N, J) for ``joint_names``, which must be the arm's six joints in any order.
-        N = 0 stops the arm where it is. Raises TrajectoryRejected; the arm then keeps doing what it
-        did."""
+        Raises TrajectoryRejected (N = 0 among the reasons); the arm then keeps doing what it did."""
         times = np.asarray(times, dtype=np.float64).reshape(-1)
         if len(times) == 0:
-            self.stop()
-            return
+            raise TrajectoryRejected("Empty trajectory received.")
         names = list(joint_names)
         if sorted(names) != sorted(UR_JOINT_NAMES):
             raise TrajectoryRejected(f"joint_names must be the UR5's {list(UR_JOINT_NAMES)} (any order), got {names}")
@@ -139,13 +144,16 @@ class RobotInTheLoop:
                                      f"got {times[:4].tolist()}...")
         if start_time is not None and not math.isfinite(start_time):
             raise TrajectoryRejected(f"start_time must be finite, got {start_time!r}")
+        if start_time is not None and start_time + times[-1] < self.time:
+            raise TrajectoryRejected(f"Received trajectory with non-zero start time ({start_time:.3f}) that ends in "
+                                     f"the past ({start_time + times[-1]:.3f})")
         if times[0] > 0:  # the controller moves from the current state to the first point
             times = np.concatenate([[0.0], times])
             positions = np.vstack([self.joints, positions])
             if velocities is not None:
                 velocities = np.vstack([self.joint_velocities, velocities])
         self._spline = _Spline(times, positions, velocities)
-        self._start_time = self.time if start_time is None else float(start_time)
+        self._elapsed = 0.0 if start_time is None else self.time - float(start_time)
 
     @staticmethod
     def _matrix(values, rows: int, columns: int, name: str) -> np.ndarray:
@@ -158,9 +166,16 @@ class RobotInTheLoop:
         return array
 
     def stop(self) -> None:
-        """Stop and hold the current position (the controller's empty trajectory)."""
+        """Halt at once where the arm is (a reset, a simulation fault; not a controller command)."""
         self._spline = None
         self.joint_velocities = np.zeros(6)
+
+    def set_speed_scaling(self, scaling: float) -> None:
+        """The pendant's speed slider (0-1): the running trajectory's time advances at this rate."""
+        scaling = float(scaling)
+        if not (math.isfinite(scaling) and 0.0 <= scaling <= 1.0):
+            raise ValueError(f"speed scaling must be in [0, 1], got {scaling!r}")
+        self.speed_scaling = scaling
 
     def command_gripper(self, close: bool) -> None:
         """Start closing (True) or opening the gripper; it settles ``gripper_motion_s`` later."""
@@ -178,11 +193,16 @@ class RobotInTheLoop:
         dt = self.sim.timestep
         self.time += dt
         arm_moved = False
-        if self._spline is not None:
+        if self._spline is not None and not self.program_running:
+            self.joint_velocities = np.zeros(6)   # the robot executes nothing; the trajectory waits
+        elif self._spline is not None:
+            # before a stamped start the wait runs on the clock; the trajectory itself at the scaling
+            self._elapsed += dt * (self.speed_scaling if self._elapsed >= 0.0 else 1.0)
             previous = self.joints
-            self.joints, self.joint_velocities = self._spline.at(self.time - self._start_time)
+            self.joints, rate = self._spline.at(self._elapsed)
+            self.joint_velocities = rate * self.speed_scaling
             arm_moved = not np.array_equal(previous, self.joints)
-            if self.time - self._start_time >= self._spline.duration:
+            if self._elapsed >= self._spline.duration:
                 self.stop()
         if arm_moved:
             self.sim.set_gripper_pose(self.tcp_position)

@@ -1,6 +1,6 @@
 """The simulated cell as a ROS 2 node standing in for the real drivers (the only rclpy module of sim_bridge).
 
-It speaks exactly the real cell's interfaces (DESIGN.md "ROS 2 graph"): ur_robot_driver's
+It speaks exactly the real cell's interfaces: ur_robot_driver's
 ``/scaled_joint_trajectory_controller/joint_trajectory`` and ``/joint_states`` (its joint names),
 kinect2_bridge's ``/kinect2/{sd,qhd}/...`` names and encodings, and the gripper's command / state
 topics; plus what only a simulator has: ``/clock`` (it owns simulated time, so it runs on the wall
@@ -12,7 +12,15 @@ Interfaces (names are contracts; QoS in brackets):
 
 - ``/scaled_joint_trajectory_controller/joint_trajectory`` trajectory_msgs/JointTrajectory, in
   [reliable, 10]: the UR5's six joints by name in any order; header.stamp 0 = start now, else the
-  start in sim time; an empty trajectory = stop and hold.
+  start in sim time. As the real controller: an empty trajectory is refused ("Empty trajectory
+  received.", logged) and the running one goes on; a new one replaces it; the stop is a one-point
+  trajectory at the current joints, reached from the arm's current velocity.
+- ``/speed_scaling_state_broadcaster/speed_scaling`` std_msgs/Float64, out [reliable, 10], with
+  every joint state: the ``speed_scaling`` parameter (0-1, the pendant slider; default 1), at which
+  the trajectory's time runs, published in percent as ur_robot_driver's broadcaster does.
+- ``/io_and_status_controller/robot_program_running`` std_msgs/Bool, out [reliable, transient
+  local, 1]: the ``program_running`` parameter (default true); false = the arm stands still.
+  Both parameters may be set while the node runs (``ros2 param set``).
 - ``/pge50/command`` std_msgs/Bool, in [reliable, 10]: true = close, false = open.
 - ``/pge50/state`` std_msgs/UInt8, out [reliable, transient local, 1]: GripState (0 moving,
   1 arrived, 2 caught object, 3 object dropped: the PGE-50's 0x0201 register), on every change.
@@ -44,7 +52,8 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import CameraInfo, Image, JointState, PointCloud2, PointField
-from std_msgs.msg import Bool, Header, UInt8
+from rcl_interfaces.msg import SetParametersResult
+from std_msgs.msg import Bool, Float64, Header, UInt8
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -53,7 +62,8 @@ from defnet_core.robot import RobotConfig, Ur5Kinematics, UR_JOINT_NAMES
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import numpy_to_image
 from defnet_ros.params import declare
-from defnet_ros.ur5_driver import GRIPPER_COMMAND_TOPIC, GRIPPER_STATE_TOPIC, LATCHED, RELIABLE, TRAJECTORY_TOPIC
+from defnet_ros.ur5_driver import (GRIPPER_COMMAND_TOPIC, GRIPPER_STATE_TOPIC, LATCHED, PROGRAM_RUNNING_TOPIC, RELIABLE,
+                                   SPEED_SCALING_TOPIC, TRAJECTORY_TOPIC)
 from sim_bridge.cell import SimCell
 from sim_bridge.cloth import SimulationUnstable
 from sim_bridge.oracle import sim_config_for
@@ -102,32 +112,37 @@ class SimClothNode(Node):
         super().__init__("sim_cloth", **node_kwargs)
         if self.get_parameter("use_sim_time").value:
             raise ValueError("sim_cloth publishes /clock and must run on the wall clock: use_sim_time must be false")
-        grid = declare(self, "grid", 0, "towel vertices per side; 0 = sim_file's", 0, 64)
+        grid = declare(self, "grid", 0, "towel vertices per side; 0 = sim_file's", 0, 64, read_only=True)
         self.seed = declare(self, "seed", 0, "towel seed of the first towel and of every /sim_cloth/reset",
                             0, 2**31 - 1)
-        sim_file = declare(self, "sim_file", "sim.yaml", "simulator YAML (towel, physics, gripper)")
-        camera_file = declare(self, "camera_file", "camera.yaml", "camera YAML (intrinsics, mount, noise)")
-        workspace_file = declare(self, "workspace_file", "workspace.yaml", "workspace YAML (table pose, ROI)")
-        robot_file = declare(self, "robot_file", "robot.yaml", "robot YAML (kinematics, TCP offset, home joints)")
+        sim_file = declare(self, "sim_file", "sim.yaml", "simulator YAML (towel, physics, gripper)", read_only=True)
+        camera_file = declare(self, "camera_file", "camera.yaml", "camera YAML (intrinsics, mount, noise)", read_only=True)
+        workspace_file = declare(self, "workspace_file", "workspace.yaml", "workspace YAML (table pose, ROI)", read_only=True)
+        robot_file = declare(self, "robot_file", "robot.yaml", "robot YAML (kinematics, TCP offset, home joints)", read_only=True)
         self.real_time_factor = declare(self, "real_time_factor", 0.0,
                                         "sim s per wall s while something moves; 0 = as fast as the CPU allows",
-                                        0.0, 100.0)
+                                        0.0, 100.0, read_only=True)
         self.joint_state_period = 1.0 / declare(self, "joint_state_rate_hz", 125.0,
                                                 "/joint_states and /clock rate in sim time while the arm moves",
-                                                1.0, 1000.0)
+                                                1.0, 1000.0, read_only=True)
         self.idle_period = 1.0 / declare(self, "idle_rate_hz", 50.0,
-                                         "/joint_states and /clock rate in wall time while nothing moves", 1.0, 1000.0)
+                                         "/joint_states and /clock rate in wall time while nothing moves", 1.0, 1000.0, read_only=True)
         self.camera_period = 1.0 / declare(self, "camera_rate_hz", 5.0,
-                                           "Kinect frames per wall second while the arm is still", 0.1, 30.0)
+                                           "Kinect frames per wall second while the arm is still", 0.1, 30.0, read_only=True)
         moving_rate = declare(self, "camera_moving_rate_hz", 0.0,
                               "Kinect frames per sim second while the arm moves; 0 = none (rendering costs 20-40 ms)",
-                              0.0, 30.0)
+                              0.0, 30.0, read_only=True)
         self.camera_moving_period = 1.0 / moving_rate if moving_rate > 0 else None
-        self.publish_color = declare(self, "publish_color", True, "also render and publish the qhd colour stream")
+        self.publish_color = declare(self, "publish_color", True, "also render and publish the qhd colour stream", read_only=True)
         self.particles_period = 1.0 / declare(self, "particles_rate_hz", 5.0,
-                                              "ground-truth particle rate in wall time", 0.1, 100.0)
+                                              "ground-truth particle rate in wall time", 0.1, 100.0, read_only=True)
         gripper_motion_s = declare(self, "gripper_motion_s", 0.5,
-                                   "sim seconds from a gripper command to its settled state", 0.0, 5.0)
+                                   "sim seconds from a gripper command to its settled state", 0.0, 5.0, read_only=True)
+        speed_scaling = declare(self, "speed_scaling", 1.0,
+                                "the pendant's speed slider: trajectories run at this fraction of their speed",
+                                0.0, 1.0)
+        program_running = declare(self, "program_running", True,
+                                  "the robot's External Control program runs (false: the arm stands still)")
 
         robot = RobotConfig.load(robot_file)
         self.home = np.array(robot.motion.home_joints)
@@ -136,11 +151,15 @@ class SimClothNode(Node):
                             WorkspaceConfig.load(workspace_file), seed=self.seed)
         kinematics = Ur5Kinematics(robot.kinematics, robot.ik, robot.limits.position_min, robot.limits.position_max)
         self.loop = RobotInTheLoop(self.cell.sim, kinematics, self.home, RobotLoopConfig(gripper_motion_s))
+        self.loop.set_speed_scaling(speed_scaling)
+        self.loop.program_running = program_running
 
         self.joint_state_pub = self.create_publisher(JointState, "/joint_states", RELIABLE)
         self.clock_pub = self.create_publisher(Clock, "/clock",
                                                QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
         self.gripper_pub = self.create_publisher(UInt8, GRIPPER_STATE_TOPIC, LATCHED)
+        self.speed_scaling_pub = self.create_publisher(Float64, SPEED_SCALING_TOPIC, RELIABLE)
+        self.program_running_pub = self.create_publisher(Bool, PROGRAM_RUNNING_TOPIC, LATCHED)
         self.particles_pub = self.create_publisher(PointCloud2, PARTICLES_TOPIC, LATCHED)
         self.depth_pub = self.create_publisher(Image, "/kinect2/sd/image_depth_rect", qos_profile_sensor_data)
         self.depth_info_pub = self.create_publisher(CameraInfo, "/kinect2/sd/camera_info", qos_profile_sensor_data)
@@ -161,7 +180,9 @@ class SimClothNode(Node):
         self._last_particles = -float("inf")
         self._published_grip = None
         self.create_timer(_TIMER_PERIOD_S, self.run_once)
+        self.add_on_set_parameters_callback(self.on_set_parameters)
         self.publish_state()
+        self.program_running_pub.publish(Bool(data=self.loop.program_running))
         self.get_logger().info(f"simulated cell up: {self.cell.sim.grid_shape[0]}x{self.cell.sim.grid_shape[1]} "
                                f"towel, seed {self.seed}, real_time_factor {self.real_time_factor or 'max'}")
 
@@ -175,10 +196,21 @@ class SimClothNode(Node):
         try:
             self.loop.follow(times, positions, velocities, msg.joint_names, start_time=start if start > 0 else None)
         except TrajectoryRejected as exc:
-            self.get_logger().error(f"trajectory rejected: {exc}")
+            self.get_logger().error(str(exc))   # the controller's own words
             return
         if msg.points:
             self.get_logger().debug(f"following a {len(msg.points)}-point trajectory of {times[-1]:.2f} s")
+
+    def on_set_parameters(self, parameters) -> SetParametersResult:
+        """``speed_scaling`` and ``program_running`` change the robot's state at once (ranges are
+        enforced by their descriptors before this runs)."""
+        for parameter in parameters:
+            if parameter.name == "speed_scaling":
+                self.loop.set_speed_scaling(parameter.value)
+            elif parameter.name == "program_running":
+                self.loop.program_running = bool(parameter.value)
+                self.program_running_pub.publish(Bool(data=self.loop.program_running))
+        return SetParametersResult(successful=True)
 
     def on_gripper_command(self, msg: Bool) -> None:
         self.loop.command_gripper(msg.data)
@@ -268,6 +300,7 @@ class SimClothNode(Node):
         self.joint_state_pub.publish(JointState(header=self.header(BASE_FRAME), name=list(UR_JOINT_NAMES),
                                                 position=self.loop.joints.tolist(),
                                                 velocity=self.loop.joint_velocities.tolist()))
+        self.speed_scaling_pub.publish(Float64(data=100.0 * self.loop.speed_scaling))
 
     def publish_gripper(self) -> None:
         """/pge50/state on every change (a command is always followed by MOVING, then the result)."""

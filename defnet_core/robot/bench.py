@@ -1,4 +1,4 @@
-"""Robot figures (issue 5 point 8): IK success and time, pick-and-place planning time and robot time.
+"""Robot figures: IK success and time, pick-and-place planning time and robot time.
 
 ``bench_robot`` uses the shipped config/robot.yaml and config/workspace.yaml. Targets are random
 top-down TCP poses over the workspace ROI, as the policy asks for them: x, y uniform over the ROI,

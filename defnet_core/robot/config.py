@@ -1,8 +1,7 @@
 """The robot's configuration (``config/robot.yaml``): kinematics, limits, motion, safety, back ends.
 
-Every pose and box here is in the UR5's ``base_link`` frame (REFERENCE.md "UR5, Pinocchio, ruckig":
-the pendant / RTDE ``base`` frame is ``base_link`` rotated pi about z). Joint vectors are in the UR
-driver's order, :data:`UR_JOINT_NAMES`.
+Every pose and box here is in the UR5's ``base_link`` frame (the pendant / RTDE ``base`` frame is
+``base_link`` rotated pi about z). Joint vectors are in the UR driver's order, :data:`UR_JOINT_NAMES`.
 """
 
 from __future__ import annotations
@@ -12,7 +11,7 @@ from dataclasses import dataclass, field
 
 from defnet_core.config import load_config, require
 
-#: The joint names of ur_robot_driver (REFERENCE.md), in the order every joint vector here uses.
+#: The joint names of ur_robot_driver, in the order every joint vector here uses.
 UR_JOINT_NAMES = (
     "shoulder_pan_joint",
     "shoulder_lift_joint",
@@ -61,7 +60,7 @@ class KinematicsConfig:
 
 @dataclass(frozen=True)
 class IkConfig:
-    """Levenberg-Marquardt IK on log6 (REFERENCE.md: 5 iterations, 0.15 ms median)."""
+    """Levenberg-Marquardt IK on log6 (about 5 iterations, 0.15 ms median)."""
 
     max_iterations: int = 100
     tolerance: float = 1e-7        # on |log6 error| (metres / radians), the converged residual
@@ -149,6 +148,17 @@ class TopicBackendConfig:
     # node's clock alone would wait for ever.
     joint_state_wall_timeout_s: float = 10.0
     poll_period_s: float = 0.01
+    # A stop is a one-point trajectory at the measured joints, zero velocity, reached in
+    # T = max(stop_time_min_s, 4 |v| / stop_deceleration_rad_s2) for the fastest joint's measured
+    # speed |v|: the controller's cubic from (q, v) to (q, 0) in T decelerates at most 4 |v| / T.
+    stop_deceleration_rad_s2: float = 10.0
+    stop_time_min_s: float = 0.1
+    # Deadlines run on trajectory time, which advances at the reported speed scaling (a pendant
+    # slider at 50 % doubles them); below this scaling (a paused arm) they stretch no further.
+    min_speed_scaling: float = 0.1
+    # Refuse motions until the robot reports its External Control program running (and stop one
+    # that is running when it stops). false only for a plain trajectory controller without it.
+    require_program_running: bool = True
 
     def __post_init__(self):
         require(0 < self.goal_tolerance_rad <= 0.2, f"goal_tolerance_rad must be in (0, 0.2], got {self.goal_tolerance_rad!r}")
@@ -157,11 +167,18 @@ class TopicBackendConfig:
         require(0 < self.joint_state_wall_timeout_s <= 120,
                 f"joint_state_wall_timeout_s must be in (0, 120], got {self.joint_state_wall_timeout_s!r}")
         require(0 < self.poll_period_s <= 0.5, f"poll_period_s must be in (0, 0.5], got {self.poll_period_s!r}")
+        require(0.5 <= self.stop_deceleration_rad_s2 <= 40,
+                f"stop_deceleration_rad_s2 must be in [0.5, 40], got {self.stop_deceleration_rad_s2!r}")
+        require(0.01 <= self.stop_time_min_s <= 1.0, f"stop_time_min_s must be in [0.01, 1], got {self.stop_time_min_s!r}")
+        require(0.01 <= self.min_speed_scaling <= 1.0,
+                f"min_speed_scaling must be in [0.01, 1], got {self.min_speed_scaling!r}")
+        require(isinstance(self.require_program_running, bool),
+                f"require_program_running must be true or false, got {self.require_program_running!r}")
 
 
 @dataclass(frozen=True)
 class RtdeBackendConfig:
-    """ur_rtde servoJ streaming (REFERENCE.md: 125 Hz on a CB3, lookahead 0.03-0.2, gain 100-2000)."""
+    """ur_rtde servoJ streaming (125 Hz on a CB3, lookahead 0.03-0.2, gain 100-2000)."""
 
     host: str = "192.168.1.102"
     rate_hz: float = 125.0
@@ -169,9 +186,12 @@ class RtdeBackendConfig:
     gain: float = 300.0
     goal_tolerance_rad: float = 0.01
     goal_time_margin_s: float = 2.0
+    stop_deceleration_rad_s2: float = 10.0  # servoStop(a): the leading joint's deceleration
 
     def __post_init__(self):
         require(isinstance(self.host, str) and self.host, f"host must be a host name or address, got {self.host!r}")
+        require(0.5 <= self.stop_deceleration_rad_s2 <= 40,
+                f"stop_deceleration_rad_s2 must be in [0.5, 40], got {self.stop_deceleration_rad_s2!r}")
         require(10 <= self.rate_hz <= 500, f"rate_hz must be in [10, 500], got {self.rate_hz!r}")
         require(0.03 <= self.lookahead_time_s <= 0.2, f"lookahead_time_s must be in [0.03, 0.2], got {self.lookahead_time_s!r}")
         require(100 <= self.gain <= 2000, f"gain must be in [100, 2000], got {self.gain!r}")
@@ -181,8 +201,10 @@ class RtdeBackendConfig:
 
 @dataclass(frozen=True)
 class GripperConfig:
-    """The DH-Robotics PGE-50-26 over Modbus RTU (register map in REFERENCE.md)."""
+    """The DH-Robotics PGE-50-26 over Modbus RTU (register map in gripper.py)."""
 
+    # A serial device (RTU on RS-485), or tcp://host:port: the same RTU frames over TCP (an RS-485 to
+    # Ethernet converter in transparent mode, or a gripper emulator).
     port: str = "/dev/ttyUSB0"
     baudrate: int = 115200
     unit_id: int = 1

@@ -1,6 +1,6 @@
 """Grippers behind one interface: the DH-Robotics PGE-50-26 over Modbus RTU, and a topic gripper.
 
-PGE-50-26 register map (REFERENCE.md, DH-Robotics/dh_gripper_ros): Modbus RTU, unit 1, 115200 baud,
+PGE-50-26 register map (DH-Robotics/dh_gripper_ros): Modbus RTU, unit 1, 115200 baud,
 function 0x06 write / 0x03 read; 0x0100 initialise (0xA5 full), 0x0101 force 20-100 %, 0x0103 target
 position 0-1000, 0x0104 speed 1-100 %, 0x0200 init state (0 no, 1 done, 2 running), 0x0201 grip
 state (0 moving, 1 arrived, 2 caught object, 3 object dropped), 0x0202 current position. Which end
@@ -15,7 +15,7 @@ import threading
 import time
 from collections.abc import Callable
 
-from pymodbus.client import ModbusSerialClient
+from pymodbus.client import ModbusSerialClient, ModbusTcpClient
 from pymodbus.exceptions import ModbusException
 from pymodbus.framer import FramerType
 
@@ -52,21 +52,26 @@ class Gripper(abc.ABC):
 
     @abc.abstractmethod
     def close(self) -> GripState:
-        """Close on the object; returns ARRIVED (closed without a detected object: a thin towel may
-        not register) or CAUGHT_OBJECT."""
+        """Close on the object; returns CAUGHT_OBJECT (stopped on something) or ARRIVED (the jaws
+        shut fully: nothing between the fingers)."""
 
     @abc.abstractmethod
     def check_holding(self) -> None:
         """Raise GripperError if the gripper reports the object dropped."""
 
+    def check_ready(self) -> None:
+        """Raise GripperError with the reason when the gripper cannot take commands now."""
+
 
 class Pge50Gripper(Gripper):
     """The PGE-50-26 over a pymodbus synchronous client (RTU framing).
 
-    Use :meth:`over_serial` on the robot; tests pass a client of their own (e.g. a ModbusTcpClient
-    with the RTU framer). After a fault (no answer, object dropped, a timeout) the gripper is
-    *faulted*: it refuses every command until :meth:`initialise` succeeds again, so nothing acts on
-    a gripper whose state is unknown.
+    Use :meth:`for_port` on the robot (nothing is sent until :meth:`activate`); tests pass a
+    client of their own (e.g. a ModbusTcpClient with the RTU framer). It refuses every command until
+    :meth:`initialise` (which moves the jaws through their stroke) has succeeded; after a fault (no
+    answer, object dropped, a timeout) it is *faulted* and refuses them again until the next
+    initialisation, so nothing acts on a gripper whose state is unknown. ``state_listener`` is
+    called with every grip state read that differs from the last one (the node publishes it).
     """
 
     def __init__(self, client, config: GripperConfig = GripperConfig(),
@@ -76,19 +81,46 @@ class Pge50Gripper(Gripper):
         self.clock = clock
         self.sleep = sleep
         self.fault: str | None = None
+        self.initialised = False
+        self.last_state: GripState | None = None
+        self.state_listener: Callable[[GripState], None] | None = None
         self._lock = threading.Lock()  # one Modbus transaction at a time (RS-485 is half duplex)
 
     @classmethod
-    def over_serial(cls, config: GripperConfig = GripperConfig()) -> "Pge50Gripper":
-        """Connect on ``config.port`` (RTU, ``config.baudrate``, 8N1); pyserial must be installed."""
-        try:
-            client = ModbusSerialClient(config.port, framer=FramerType.RTU, baudrate=config.baudrate,
-                                        timeout=config.response_timeout_s, retries=1)
-        except RuntimeError as exc:  # pymodbus raises this when pyserial is missing
-            raise GripperError(f"cannot open the PGE-50 on {config.port}: {exc}") from exc
-        if not client.connect():
-            raise GripperError(f"cannot open serial port {config.port!r} for the PGE-50")
+    def for_port(cls, config: GripperConfig = GripperConfig()) -> "Pge50Gripper":
+        """A gripper on ``config.port``, not yet connected: a serial device (RTU, ``config.baudrate``,
+        8N1; pyserial must be installed) or ``tcp://host:port`` (RTU frames over TCP)."""
+        if config.port.startswith("tcp://"):
+            host, _, port = config.port[len("tcp://"):].rpartition(":")
+            if not host or not port.isdigit():
+                raise GripperError(f"gripper port {config.port!r}: expected tcp://host:port")
+            client = ModbusTcpClient(host, port=int(port), framer=FramerType.RTU,
+                                     timeout=config.response_timeout_s, retries=1)
+        else:
+            try:
+                client = ModbusSerialClient(config.port, framer=FramerType.RTU, baudrate=config.baudrate,
+                                            timeout=config.response_timeout_s, retries=1)
+            except RuntimeError as exc:  # pymodbus raises this when pyserial is missing
+                raise GripperError(f"cannot open the PGE-50 on {config.port}: {exc}") from exc
         return cls(client, config)
+
+    @classmethod
+    def over_serial(cls, config: GripperConfig = GripperConfig()) -> "Pge50Gripper":
+        """:meth:`for_port`, connected (no command sent)."""
+        gripper = cls.for_port(config)
+        gripper.connect()
+        return gripper
+
+    def connect(self) -> None:
+        if not self.client.connected and not self.client.connect():
+            raise GripperError(f"cannot open {self.config.port!r} for the PGE-50")
+
+    def activate(self) -> GripState:
+        """Connect if need be and :meth:`initialise` (the jaws move through their stroke); returns
+        the grip state after it."""
+        self.connect()
+        self.initialise()
+        return self.state()
 
     # --- Modbus -----------------------------------------------------------------------------------
     def _fail(self, message: str) -> GripperError:
@@ -118,11 +150,17 @@ class Pge50Gripper(Gripper):
     def _require_ready(self) -> None:
         if self.fault is not None:
             raise GripperError(f"PGE-50 is faulted ({self.fault}); initialise it again first")
+        if not self.initialised:
+            raise GripperError("PGE-50 is not initialised: activate the gripper first")
+
+    def check_ready(self) -> None:
+        self._require_ready()
 
     # --- commands ---------------------------------------------------------------------------------
     def initialise(self) -> None:
         """Full initialisation (0xA5), wait until done, then set force and speed."""
         self.fault = None
+        self.initialised = False
         self._write(REG_INITIALISE, FULL_INITIALISATION)
         deadline = self.clock() + self.config.timeout_s
         while (state := self._read(REG_INIT_STATE)) != INIT_DONE:
@@ -131,13 +169,19 @@ class Pge50Gripper(Gripper):
             self.sleep(self.config.poll_period_s)
         self._write(REG_FORCE, self.config.force_percent)
         self._write(REG_SPEED, self.config.speed_percent)
+        self.initialised = True
 
     def state(self) -> GripState:
         value = self._read(REG_GRIP_STATE)
         try:
-            return GripState(value)
+            state = GripState(value)
         except ValueError:
             raise self._fail(f"PGE-50 reported an unknown grip state {value}") from None
+        if state is not self.last_state:
+            self.last_state = state
+            if self.state_listener is not None:
+                self.state_listener(state)
+        return state
 
     def position(self) -> int:
         """The current opening, register units 0-1000."""

@@ -1,6 +1,6 @@
 """UR5 forward and inverse kinematics with Pinocchio, and the top-down grasp orientation.
 
-Frames (REFERENCE.md "UR5, Pinocchio, ruckig"): every pose here is a 4x4 homogeneous transform of
+Frames: every pose here is a 4x4 homogeneous transform of
 the TCP in the URDF's ``base_link`` frame unless a name says otherwise (at zero joints the arm lies
 along base_link +x). The controller's (pendant / RTDE) ``base`` frame is ``base_link`` rotated pi
 about z, i.e. (-x, -y, z): :func:`base_link_to_rtde_base` converts. The TCP is the flange frame
@@ -152,7 +152,7 @@ class Ur5Kinematics:
     def ik(self, target_pose, seed, half_turn_symmetric: bool = False) -> np.ndarray:
         """Joints that put the TCP at ``target_pose`` (4x4 in base_link), nearest the ``seed`` joints.
 
-        Levenberg-Marquardt on the log6 error with the frame Jacobian (REFERENCE.md): damping
+        Levenberg-Marquardt on the log6 error with the frame Jacobian: damping
         lambda = w |e|^2 + lambda_min (Sugihara's adaptive rule), a step that raises the error is
         refused and the damping raised. Joints whose range is under a full turn (the elbow) are
         clipped to their limits at every iterate; the others are periodic, so they iterate freely and

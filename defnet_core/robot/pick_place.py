@@ -1,6 +1,6 @@
 """The pick-and-place primitive: plan it whole, validate it whole, then execute it step by step.
 
-Sequence (issue 5, SoftGym's primitive in REFERENCE.md, with the simulator's fold arc for its
+Sequence (SoftGym's primitive, with the simulator's fold arc for its
 lift / transit / lower): home -> above grasp -> down -> close -> fold arc to the place -> open ->
 up -> home. Moves without the towel (to above the grasp, back home) are ruckig joint moves; every
 move with the gripper near or holding the towel is a TCP path (a line, or the arc of
@@ -20,7 +20,7 @@ import numpy as np
 from defnet_core.robot.backends import MotionBackend
 from defnet_core.robot.config import RobotConfig
 from defnet_core.robot.errors import EmergencyStopped, ExecutionError, GripperError, SafetyError
-from defnet_core.robot.gripper import Gripper
+from defnet_core.robot.gripper import Gripper, GripState
 from defnet_core.robot.kinematics import Ur5Kinematics, grasp_rotation, pose_from
 from defnet_core.robot.safety import EmergencyStop, SafetyChecker
 from defnet_core.robot.trajectory import JointTrajectory, TrajectoryPlanner, fold_arc
@@ -70,11 +70,14 @@ class GripperStep:
 
 @dataclass(frozen=True)
 class PickPlacePlan:
-    """The validated steps, and the grasp / place TCP poses (4x4, base_link) they reach."""
+    """The validated steps, and the grasp / place TCP poses (4x4, base_link) they reach.
+    ``abort_from_grasp`` (validated with the steps): straight up from the grasp and home, the way
+    out when the gripper closes on nothing."""
 
     steps: tuple[TrajectoryStep | GripperStep, ...]
     grasp_pose: np.ndarray
     place_pose: np.ndarray
+    abort_from_grasp: JointTrajectory | None = None
 
     @property
     def trajectories(self) -> list[JointTrajectory]:
@@ -138,7 +141,9 @@ class PickPlacePlanner:
         steps = (TrajectoryStep("to grasp", to_grasp), GripperStep("close", close=True),
                  TrajectoryStep("carry", carry), GripperStep("open", close=False),
                  TrajectoryStep("retreat", retreat))
-        result = PickPlacePlan(steps, self.kinematics.fk(descend.goal), self.kinematics.fk(carry.goal))
+        lift_off = moves.cartesian_line(descend.goal, grasp + approach, "up empty")
+        abort = JointTrajectory.chain([lift_off, moves.joint_move(lift_off.goal, home, "home")])
+        result = PickPlacePlan(steps, self.kinematics.fk(descend.goal), self.kinematics.fk(carry.goal), abort)
         self.validate(result)
         return result
 
@@ -152,6 +157,11 @@ class PickPlacePlanner:
                     raise SafetyError("continuity", step.trajectory.start.tolist(),
                                       f"step {step.name!r} does not start where the previous motion ended")
                 previous_goal = step.trajectory.goal
+        if plan.abort_from_grasp is not None:
+            self.safety.check_trajectory(plan.abort_from_grasp, "abort from the grasp")
+            if np.abs(plan.abort_from_grasp.start - plan.steps[0].trajectory.goal).max() > 1e-6:
+                raise SafetyError("continuity", plan.abort_from_grasp.start.tolist(),
+                                  "the abort from the grasp does not start at the grasp")
 
 
 class Outcome(enum.Enum):
@@ -160,6 +170,7 @@ class Outcome(enum.Enum):
     STOPPED = "stopped"            # the emergency stop was triggered
     MOTION_FAULT = "motion fault"  # timeout, lost feedback, the back end failed
     GRIPPER_FAULT = "gripper fault"
+    NOTHING_CAUGHT = "nothing caught"  # the jaws closed fully: gripper reopened, arm home, towel untouched
 
 
 @dataclass(frozen=True)
@@ -178,7 +189,9 @@ class PickPlaceExecutor:
 
     Between steps it checks the emergency stop; the back ends check it between samples. Any fault
     stops the arm (``backend.stop()``) and is reported in the :class:`ExecutionResult`, never raised:
-    the caller (the ROS node) answers its request with it.
+    the caller (the ROS node) answers its request with it. A close that ends ARRIVED (the jaws shut
+    fully: nothing between the fingers) is "nothing caught": the gripper reopens, the arm leaves by
+    the plan's validated ``abort_from_grasp`` and the carry never runs, so the towel stays as it lies.
     """
 
     def __init__(self, planner: PickPlacePlanner, backend: MotionBackend, gripper: Gripper,
@@ -191,13 +204,15 @@ class PickPlaceExecutor:
     def execute(self, plan: PickPlacePlan) -> ExecutionResult:
         try:
             self.planner.validate(plan)
+            self.backend.check_ready()
+            self.gripper.check_ready()
             start = plan.trajectories[0].start
             current = np.asarray(self.backend.current_joints(), dtype=np.float64)
             offset = float(np.abs(current - start).max())
             if offset > _START_TOLERANCE_RAD:
                 raise SafetyError("start state", offset, f"the robot is {offset:.4f} rad from the plan's start "
                                   f"(more than {_START_TOLERANCE_RAD}); replan from the current joints")
-        except (SafetyError, ExecutionError) as exc:  # nothing has moved
+        except (SafetyError, ExecutionError, GripperError) as exc:  # nothing has moved
             return ExecutionResult(Outcome.REFUSED, str(exc), 0)
         done = 0
         try:
@@ -207,7 +222,8 @@ class PickPlaceExecutor:
                 if isinstance(step, TrajectoryStep):
                     self.backend.execute(step.trajectory, self.emergency_stop)
                 elif step.close:
-                    self.gripper.close()
+                    if self.gripper.close() is not GripState.CAUGHT_OBJECT:
+                        return self._nothing_caught(plan, done)
                 else:
                     # The towel must still be held when it reaches the place point.
                     self.gripper.check_holding()
@@ -224,3 +240,22 @@ class PickPlaceExecutor:
             return ExecutionResult(Outcome.GRIPPER_FAULT, str(exc), done)
         return ExecutionResult(Outcome.DONE, f"pick-and-place done in {len(plan.steps)} steps, "
                                              f"{plan.robot_time_s:.2f} s of arm motion", done)
+
+    def _nothing_caught(self, plan: PickPlacePlan, done: int) -> ExecutionResult:
+        """Reopen, leave by the abort path; faults on the way are reported as such."""
+        what = "nothing caught: the gripper closed fully at the grasp (nothing between the fingers)"
+        try:
+            self.gripper.open()
+            if plan.abort_from_grasp is not None:
+                self.backend.execute(plan.abort_from_grasp, self.emergency_stop)
+        except EmergencyStopped as exc:
+            self.backend.stop()
+            return ExecutionResult(Outcome.STOPPED, f"{what}; then {exc}", done)
+        except ExecutionError as exc:
+            self.backend.stop()
+            return ExecutionResult(Outcome.MOTION_FAULT, f"{what}; then {exc}", done)
+        except GripperError as exc:
+            self.backend.stop()
+            return ExecutionResult(Outcome.GRIPPER_FAULT, f"{what}; reopening failed: {exc}", done)
+        return ExecutionResult(Outcome.NOTHING_CAUGHT, f"{what}; reopened and back home, the towel left as it lies",
+                               done)

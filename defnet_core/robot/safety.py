@@ -1,6 +1,6 @@
 """Safety checks before any motion, and the emergency stop.
 
-DESIGN.md "Robot": workspace box, minimum TCP height over the table, joint position and velocity
+Workspace box, minimum TCP height over the table, joint position and velocity
 limits, IK failure -> refuse with a reason, never a partial motion. Every check raises
 :class:`~defnet_core.robot.errors.SafetyError` naming the check and the offending value. Positions
 are in base_link; the table's height comes from workspace.yaml's table frame.

@@ -1,8 +1,8 @@
 """Sampled joint trajectories: ruckig jerk-limited joint moves and Cartesian paths (lines, the fold arc).
 
-DESIGN.md "Robot": free ruckig has no intermediate waypoints, so every move is a rest-to-rest
+Free ruckig has no intermediate waypoints, so every move is a rest-to-rest
 state-to-state segment and the segments are chained. A Cartesian path (a polyline: a line, or the
-fold arc sampled) is a 1-D ruckig profile of its length with IK per sample (REFERENCE.md: 0.04 ms
+fold arc sampled) is a 1-D ruckig profile of its length with IK per sample (0.04 ms
 per sample); its joint velocities are the TCP's velocity mapped through the inverse frame
 Jacobian, so positions and velocities agree.
 """

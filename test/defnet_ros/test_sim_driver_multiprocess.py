@@ -20,8 +20,12 @@ import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseArray
+from rcl_interfaces.srv import SetParameters
 from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.time import Time
 from sensor_msgs.msg import JointState, PointCloud2
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
@@ -75,6 +79,8 @@ class Graph:
         self.requests = self.node.create_publisher(PoseArray, REQUEST_TOPIC, RELIABLE)
         self.reset_client = self.node.create_client(Trigger, "/sim_cloth/reset")
         self.stop_client = self.node.create_client(Trigger, STOP_SERVICE)
+        self.param_client = self.node.create_client(SetParameters, "/sim_cloth/set_parameters")
+        self.raw_trajectories = self.node.create_publisher(JointTrajectory, TRAJECTORY_TOPIC, RELIABLE)
 
     def start(self, node: str, *ros_args: str) -> None:
         log = open(self.logs / f"{node}.log", "w")
@@ -138,6 +144,14 @@ class Graph:
 
     def request(self, grasp, place, frame_id="base_link") -> tuple[bool, str, str]:
         return self.result(self.send(grasp, place, frame_id))
+
+    def set_sim(self, name: str, value) -> None:
+        """Set one of sim_cloth's parameters (the robot's state: speed_scaling, program_running)."""
+        self.spin_until(self.param_client.service_is_ready, 10.0, "/sim_cloth/set_parameters")
+        future = self.param_client.call_async(SetParameters.Request(
+            parameters=[Parameter(name, value=value).to_parameter_msg()]))
+        self.spin_until(future.done, 10.0, f"setting sim_cloth's {name}")
+        assert future.result().results[0].successful, future.result().results[0].reason
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -218,9 +232,55 @@ def test_stop_halts_a_motion_in_progress(graph):
 
     assert (success, outcome) == (False, "stopped")
     assert "emergency stop" in message
-    graph.spin_for(0.5)   # joint states already on their way when the arm stopped are taken first
+    # the hold decelerates the arm within 4 |v| / 10 rad/s^2 (at most 0.64 s from the transit
+    # speeds), and joint states already on their way are taken first
+    graph.spin_for(1.5)
     graph.joint_states.clear()
     graph.spin_until(lambda: len(graph.joint_states) >= 20, 10.0, "joint states after the stop")
     held = np.array([js.position for js in graph.joint_states])
     assert np.abs(held - held[0]).max() < 1e-9          # the arm holds where it stopped ...
     assert np.abs(held[0] - home).max() > 0.05          # ... short of the grasp, not at home
+
+
+def test_an_empty_trajectory_is_refused_by_the_simulated_controller(graph):
+    graph.raw_trajectories.publish(JointTrajectory(joint_names=[]))
+    graph.spin_until(lambda: "Empty trajectory received." in graph.log("sim_cloth"), 10.0,
+                     "sim_cloth to log the refusal")
+
+
+def test_while_the_program_is_not_running_a_request_is_refused_and_nothing_moves(graph):
+    graph.reset()
+    grasp = graph.fresh_particles()[0]
+    graph.set_sim("program_running", False)
+    try:
+        graph.spin_for(0.5)   # the latched state reaches the driver
+        graph.trajectories.clear()
+        success, outcome, message = graph.request(grasp, [0.45, 0.0, 0.02])
+        assert (success, outcome) == (False, "refused")
+        assert "External Control program is not running" in message
+        assert graph.trajectories == []
+    finally:
+        graph.set_sim("program_running", True)
+
+
+def test_at_half_speed_scaling_a_pick_and_place_takes_twice_as_long_and_succeeds(graph):
+    graph.reset()
+    before = graph.fresh_particles()
+    place = np.array([*before[:, :2].mean(axis=0), before[:, 2].max() + 0.008])
+    graph.set_sim("speed_scaling", 0.5)
+    try:
+        graph.trajectories.clear()
+        graph.joint_states.clear()
+        success, outcome, message = graph.request(before[0], place)
+        assert success, message
+    finally:
+        graph.set_sim("speed_scaling", 1.0)
+    planned = sum(Duration.from_msg(t.points[-1].time_from_start).nanoseconds * 1e-9 for t in graph.trajectories)
+    assert len(graph.trajectories) == 3   # to grasp, carry, retreat: no stop, no fault
+    # sim time from the first joint state that moved to the last: the motions at half speed, plus
+    # the two gripper moves of gripper_motion_s (0.5 s) and the driver's polls between steps
+    stamps = np.array([Time.from_msg(js.header.stamp).nanoseconds * 1e-9 for js in graph.joint_states])
+    positions = np.array([js.position for js in graph.joint_states])
+    moving = np.flatnonzero(np.abs(np.diff(positions, axis=0)).max(axis=1) > 1e-9)
+    span = stamps[moving[-1] + 1] - stamps[moving[0]]
+    assert 1.9 < (span - 2 * 0.5) / planned < 2.2

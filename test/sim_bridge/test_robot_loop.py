@@ -82,16 +82,72 @@ def test_trajectory_is_followed_by_name_from_the_current_state(loop):
     assert not loop.executing
 
 
-def test_empty_trajectory_stops_and_holds(loop):
+def test_an_empty_trajectory_is_refused_and_the_motion_goes_on(loop):
     goal = HOME + 0.2
     loop.follow([0.0, 2.0], [HOME, goal])
     loop.tick(round(1.0 / loop.sim.timestep))
-    loop.follow([], np.zeros((0, 6)))
-    held = loop.joints.copy()
+    with pytest.raises(TrajectoryRejected, match=r"^Empty trajectory received\.$"):
+        loop.follow([], np.zeros((0, 6)))
+    assert loop.executing   # as the joint trajectory controller: the running trajectory continues
+    loop.run_until_idle()
+    np.testing.assert_allclose(loop.joints, goal, atol=1e-12)
+
+
+def test_a_hold_at_the_current_joints_brings_the_arm_to_rest_there(loop):
+    goal = HOME + np.array([0.0, 0.0, 0.6, 0.0, 0.0, 0.0])
+    loop.follow([0.0, 2.0], [HOME, goal])   # linear: the elbow at 0.3 rad/s
+    loop.tick(round(1.0 / loop.sim.timestep))
+    stopped_at, speed = loop.joints.copy(), loop.joint_velocities[2]
+    assert speed == pytest.approx(0.3) and stopped_at[2] == pytest.approx(HOME[2] + 0.3)
+    # the driver's stop: one point at the measured joints, zero velocity, 0.12 s ahead (4 x 0.3 / 10)
+    loop.follow([0.12], stopped_at[None, :], np.zeros((1, 6)))
+    loop.run_until_idle()
+    assert not loop.executing and np.all(loop.joint_velocities == 0)
+    np.testing.assert_allclose(loop.joints, stopped_at, atol=1e-12)   # at rest where it was ...
+    assert abs(goal[2] - loop.joints[2]) == pytest.approx(0.3)         # ... not at the old goal
+
+
+def test_the_hold_runs_on_by_the_cubic_bound_only(loop):
+    # from (q, 0.3 rad/s) to (q, 0) in 0.12 s the cubic runs on by at most 4/27 x 0.3 x 0.12 = 5.3 mrad
+    goal = HOME + np.array([0.0, 0.0, 0.6, 0.0, 0.0, 0.0])
+    loop.follow([0.0, 2.0], [HOME, goal])
+    loop.tick(round(1.0 / loop.sim.timestep))
+    stopped_at = loop.joints.copy()
+    loop.follow([0.12], stopped_at[None, :], np.zeros((1, 6)))
+    farthest = 0.0
+    while loop.executing:
+        loop.tick()
+        farthest = max(farthest, loop.joints[2] - stopped_at[2])
+    assert 0.004 < farthest <= 4 / 27 * 0.3 * 0.12 + 1e-9
+
+
+def test_a_trajectory_stamped_to_end_in_the_past_is_refused(loop):
+    loop.tick(round(2.0 / loop.sim.timestep))
+    with pytest.raises(TrajectoryRejected, match="non-zero start time .* ends in the past"):
+        loop.follow([0.5], (HOME + 0.1)[None, :], start_time=loop.time - 1.0)
     assert not loop.executing
-    loop.tick(50)
-    np.testing.assert_array_equal(loop.joints, held)
-    assert 0.05 < np.abs(held - HOME).max() < 0.15
+
+
+def test_at_half_speed_scaling_a_trajectory_takes_twice_as_long(loop):
+    goal = HOME + np.array([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
+    loop.set_speed_scaling(0.5)
+    loop.follow([0.0, 1.0], [HOME, goal])
+    start = loop.time
+    loop.tick(round(1.0 / loop.sim.timestep))
+    np.testing.assert_allclose(loop.joints, (HOME + goal) / 2, atol=1e-9)   # half way after 1 s
+    assert loop.joint_velocities[2] == pytest.approx(0.1)
+    while loop.executing:
+        loop.tick()
+    assert loop.time - start == pytest.approx(2.0, abs=loop.sim.timestep)
+    np.testing.assert_allclose(loop.joints, goal, atol=1e-12)
+
+
+def test_while_the_program_is_not_running_the_arm_stands_still(loop):
+    loop.program_running = False
+    loop.follow([0.0, 1.0], [HOME, HOME + 0.1])
+    loop.tick(round(2.0 / loop.sim.timestep))
+    np.testing.assert_array_equal(loop.joints, HOME)
+    assert not loop.busy   # nothing moves: the simulator's clock is not raced
 
 
 def test_a_quiet_cloth_is_not_stepped_while_the_clock_runs(loop):

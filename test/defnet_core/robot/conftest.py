@@ -1,6 +1,6 @@
 """Fakes of the robot's hardware: a PGE-50-26 emulator, a fake clock and a simulated trajectory controller.
 
-The PGE-50-26 emulator is a pymodbus server that plays the gripper's registers (REFERENCE.md).
+The PGE-50-26 emulator is a pymodbus server that plays the gripper's registers (gripper.py's map).
 
 Transport: pymodbus's RTU framer over TCP on 127.0.0.1 (the same RTU frames, CRC included, that
 the gripper speaks on RS-485; no serial port or pyserial needed). Every read of a state register is
@@ -144,31 +144,43 @@ class FakeClock:
 
 
 class SimulatedController:
-    """Plays the joint trajectory controller and /joint_states on a FakeClock: the joints follow the
-    last published trajectory exactly; an empty trajectory holds them where they are. ``silent_after``
-    (s) stops the joint states; ``stuck_after`` (s into a trajectory) freezes the arm there."""
+    """Plays the joint trajectory controller and /joint_states on a FakeClock, linearly between
+    points: a new trajectory replaces the running one, starting from where the joints are (the JTC's
+    spline from the current state, when the first point is later than 0); an empty trajectory is
+    refused and recorded in ``refused`` (the JTC's "Empty trajectory received."), the arm going on.
+    Trajectory time runs at ``speed_scaling``. ``silent_after`` (s) stops the joint states;
+    ``stuck_after`` (s of trajectory time) freezes the arm there."""
 
     def __init__(self, clock: FakeClock, joints, silent_after: float | None = None, stuck_after: float | None = None):
         self.clock = clock
         self.joints = np.array(joints, dtype=np.float64)
         self.silent_after = silent_after
         self.stuck_after = stuck_after
+        self.speed_scaling = 1.0
         self.published = []
+        self.refused = []
         self._trajectory = None
-        self._received_at = 0.0
+        self._elapsed = 0.0
+        self._last_tick = clock.now
         self.backend = None
 
     def publish(self, names, times, positions, velocities) -> None:
         self.published.append((tuple(names), np.array(times), np.array(positions), np.array(velocities)))
-        self._trajectory = (np.array(times), np.array(positions)) if len(times) else None
-        self._received_at = self.clock.now
+        if len(times) == 0:
+            self.refused.append("Empty trajectory received.")
+            return
+        times, positions = np.array(times, dtype=np.float64), np.array(positions, dtype=np.float64)
+        if times[0] > 0:
+            times, positions = np.concatenate([[0.0], times]), np.vstack([self.joints, positions])
+        self._trajectory = (times, positions)
+        self._elapsed = 0.0
 
     def tick(self) -> None:
+        self._elapsed += (self.clock.now - self._last_tick) * self.speed_scaling
+        self._last_tick = self.clock.now
         if self._trajectory is not None:
             times, positions = self._trajectory
-            t = self.clock.now - self._received_at
-            if self.stuck_after is not None:
-                t = min(t, self.stuck_after)
+            t = self._elapsed if self.stuck_after is None else min(self._elapsed, self.stuck_after)
             self.joints = np.array([np.interp(t, times, positions[:, j]) for j in range(6)])
         if self.silent_after is None or self.clock.now < self.silent_after:
             # The driver publishes its joints in its own (alphabetical) order.
@@ -185,6 +197,7 @@ def topic_rig():
         controller = SimulatedController(clock, joints, silent_after, stuck_after)
         backend = TrajectoryTopicBackend(controller.publish, config, clock=clock, sleep=clock.sleep)
         controller.backend = backend
+        backend.on_program_running(True)   # ur_robot_driver's External Control program runs
         clock.on_sleep.append(controller.tick)
         controller.tick()
         return backend, controller, clock

@@ -105,6 +105,37 @@ def test_topic_gripper_times_out_and_reports_a_drop(fake_clock):
 
 
 def test_a_serial_port_that_cannot_be_opened_is_an_error():
-    # Without pyserial (this venv) pymodbus refuses the serial client; with it, the port is missing.
+    # pyserial (pymodbus[serial]) opens serial ports; this one does not exist.
     with pytest.raises(GripperError, match="/dev/no-such-gripper"):
         Pge50Gripper.over_serial(GripperConfig(port="/dev/no-such-gripper"))
+
+
+def test_no_command_reaches_the_bus_before_initialisation(pge50, pge50_emulator):
+    with pytest.raises(GripperError, match="not initialised: activate the gripper first"):
+        pge50.close()
+    with pytest.raises(GripperError, match="not initialised"):
+        pge50.check_ready()
+    assert pge50_emulator.writes == []
+
+
+def test_for_port_sends_nothing_until_activate_and_reports_every_state_change(pge50_emulator):
+    port = f"tcp://127.0.0.1:{pge50_emulator.port}"   # RTU frames over TCP, as an RS-485 gateway
+    gripper = Pge50Gripper.for_port(GripperConfig(port=port, poll_period_s=0.001))
+    assert not gripper.client.connected and pge50_emulator.writes == []
+    seen = []
+    gripper.state_listener = seen.append
+    try:
+        assert gripper.activate() is GripState.ARRIVED
+        assert pge50_emulator.writes == [(reg.REG_INITIALISE, 0xA5), (reg.REG_FORCE, 30), (reg.REG_SPEED, 50)]
+        gripper.check_ready()
+        assert gripper.close() is GripState.ARRIVED   # nothing between the fingers: shut fully
+        assert gripper.position() == 0
+        # the emulator moves 250 units per read from 500: moving, then arrived at 0
+        assert seen == [GripState.ARRIVED, GripState.MOVING, GripState.ARRIVED]
+    finally:
+        gripper.client.close()
+
+
+def test_a_malformed_tcp_port_is_an_error():
+    with pytest.raises(GripperError, match="expected tcp://host:port"):
+        Pge50Gripper.for_port(GripperConfig(port="tcp://localhost"))

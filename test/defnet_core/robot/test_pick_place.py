@@ -3,9 +3,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from defnet_core.robot.config import RobotConfig
+from defnet_core.robot.config import GripperConfig, RobotConfig
 from defnet_core.robot.errors import GripperError, SafetyError
-from defnet_core.robot.gripper import Gripper, GripState
+from defnet_core.robot.gripper import REG_TARGET_POSITION, Gripper, GripState, Pge50Gripper
 from defnet_core.robot.pick_place import (MIN_LIFT_M, GripperStep, Outcome, PickPlaceExecutor, PickPlacePlanner, TrajectoryStep,
                                           to_base_link)
 from defnet_core.robot.safety import EmergencyStop
@@ -29,9 +29,15 @@ def plan(planner):
 
 
 class RecordingGripper(Gripper):
-    def __init__(self, drop_on_check=False):
+    def __init__(self, drop_on_check=False, close_state=GripState.CAUGHT_OBJECT, ready_error=None):
         self.commands = []
         self.drop_on_check = drop_on_check
+        self.close_state = close_state
+        self.ready_error = ready_error
+
+    def check_ready(self):
+        if self.ready_error:
+            raise GripperError(self.ready_error)
 
     def open(self):
         self.commands.append("open")
@@ -39,7 +45,7 @@ class RecordingGripper(Gripper):
 
     def close(self):
         self.commands.append("close")
-        return GripState.CAUGHT_OBJECT
+        return self.close_state
 
     def check_holding(self):
         self.commands.append("check")
@@ -126,7 +132,36 @@ def test_emergency_stop_halts_the_pick_and_place_in_progress(planner, plan, topi
     result = PickPlaceExecutor(planner, backend, gripper, stop).execute(plan)
     assert result.outcome is Outcome.STOPPED and "operator" in result.message
     assert result.steps_completed == 0 and gripper.commands == []
-    assert len(controller.published[-1][1]) == 0  # stopped: the empty (hold) trajectory is the last word
+    # stopped: the hold at the measured joints is the last word
+    _, times, positions, velocities = controller.published[-1]
+    assert len(times) == 1 and np.all(velocities == 0)
+    np.testing.assert_allclose(positions[0], backend.current_joints(), atol=1e-12)
+
+
+def test_a_close_on_nothing_reopens_and_leaves_straight_up_without_the_carry(planner, plan, topic_rig):
+    backend, controller, _ = topic_rig(HOME)
+    gripper = RecordingGripper(close_state=GripState.ARRIVED)   # the jaws shut fully
+    result = PickPlaceExecutor(planner, backend, gripper).execute(plan)
+    assert result.outcome is Outcome.NOTHING_CAUGHT and not result.success
+    assert "nothing caught" in result.message and "the towel left as it lies" in result.message
+    assert result.steps_completed == 1 and gripper.commands == ["close", "open"]
+    # to the grasp, then the abort path; the carry was never sent
+    assert len(controller.published) == 2
+    np.testing.assert_array_equal(controller.published[1][2], plan.abort_from_grasp.positions)
+    fk = planner.kinematics.fk
+    (_, _, lifted), _ = plan.abort_from_grasp.segments
+    up = [fk(q)[:3, 3] for q, t in zip(plan.abort_from_grasp.positions, plan.abort_from_grasp.times) if t <= lifted]
+    np.testing.assert_allclose(np.array(up)[:, :2], [[0.55, 0.05]] * len(up), atol=1e-4)   # straight up ...
+    assert up[-1][2] == pytest.approx(0.01 + 0.08, abs=1e-4)                              # ... to the approach height
+    np.testing.assert_allclose(backend.current_joints(), HOME, atol=1e-9)
+
+
+def test_a_gripper_that_is_not_ready_refuses_before_anything_moves(planner, plan, topic_rig):
+    backend, controller, _ = topic_rig(HOME)
+    gripper = RecordingGripper(ready_error="PGE-50 is not initialised: activate the gripper first")
+    result = PickPlaceExecutor(planner, backend, gripper).execute(plan)
+    assert result.outcome is Outcome.REFUSED and "not initialised" in result.message
+    assert controller.published == [] and gripper.commands == []
 
 
 def test_a_dropped_towel_stops_before_the_release(planner, plan, topic_rig):
@@ -196,3 +231,14 @@ def test_a_short_fold_lifts_the_towel_half_its_length(planner):
                                atol=1e-3)
     tiny = planner.plan([0.45, 0.0, 0.01], [0.45, 0.004, 0.01], HOME)
     assert top(tiny)[2] == pytest.approx(0.01 + MIN_LIFT_M, abs=5e-4)  # the samples straddle the top
+
+
+def test_a_pge50_that_closes_fully_ends_the_step_reopened(planner, plan, topic_rig, pge50_client, pge50_emulator):
+    backend, controller, _ = topic_rig(HOME)
+    gripper = Pge50Gripper(pge50_client, GripperConfig(poll_period_s=0.001))
+    gripper.initialise()
+    result = PickPlaceExecutor(planner, backend, gripper).execute(plan)
+    assert result.outcome is Outcome.NOTHING_CAUGHT
+    targets = [value for register, value in pge50_emulator.writes if register == REG_TARGET_POSITION]
+    assert targets == [0, 1000] and gripper.position() == 1000   # closed fully, then reopened
+    assert len(controller.published) == 2                        # no carry
