@@ -2,6 +2,10 @@
 # `--ros-args --params-file config/nodes.yaml`; the values here are also the nodes' defaults. Every
 # parameter is declared with a description and range (see each node's module docstring for its
 # topics). File names are looked up in config/ (defnet_core.config.resolve_config_path).
+# On a running graph `ros2 param set` applies a parameter of kinect_ingest, fpm_planner, fam_proposer
+# and iim_coordinator at once (a model parameter reloads the model, used from the end of a running
+# fold on; a folder that does not load is refused with the reason); the ones marked read-only are
+# refused: restart the node with the new value.
 
 sim_cloth:                      # sim_bridge/ros_node.py: the simulated cell standing in for the drivers
   ros__parameters:
@@ -20,6 +24,8 @@ sim_cloth:                      # sim_bridge/ros_node.py: the simulated cell sta
     publish_color: true         # also render /kinect2/qhd/image_color_rect (the dearer render)
     particles_rate_hz: 5.0      # /sim/particles per wall second
     gripper_motion_s: 0.5       # sim s from a gripper command to its settled state
+    speed_scaling: 1.0          # the pendant's speed slider (0-1; published in percent as ur_robot_driver does)
+    program_running: true       # the External Control program runs (false: the arm stands still)
 
 ur5_driver:                     # defnet_ros/ur5_driver.py: pick-and-place requests -> arm + gripper
   ros__parameters:
@@ -35,23 +41,23 @@ ur5_driver:                     # defnet_ros/ur5_driver.py: pick-and-place reque
 kinect_ingest:                  # defnet_ros/kinect_ingest.py: Kinect depth -> /defnet/observation (+ mask)
   ros__parameters:
     use_sim_time: false         # true on the simulated cell: frames carry sim-time stamps
-    workspace_file: workspace.yaml
-    camera_file: camera.yaml    # intrinsics until camera_info arrives, the mount in base_link, noise
+    workspace_file: workspace.yaml  # read-only
+    camera_file: camera.yaml    # read-only; intrinsics until camera_info arrives, the mount in base_link, noise
     max_frame_age_s: 1.0        # older depth frames are dropped (node clock)
     warning_period_s: 5.0       # at most one warning per drop reason per period
 
 fpm_planner:                    # defnet_ros/fpm_planner.py: observation + goal -> /defnet/subgoal (the plan's sub-goals, stacked), /defnet/plan_info
   ros__parameters:
     use_sim_time: false         # true on the simulated cell (stamps are then sim time)
-    model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz); "" = models/default
+    model_dir: ""               # model folder (vae.pt, flownet.pt, picknet.pt, lsr.npz); "" = models/default; set: reloaded
     device: cpu                 # cpu or cuda[:N]
     torch_threads: 1            # CPU threads for inference (the graph's six processes share the cores)
     seed: 0                     # draw among the shortest paths
     sharpen_subgoals_m: 0.003   # FPM: a decoded sub-goal takes the observation's, else the goal's, height within this (0: as decoded)
     keep_plan: true             # IIM: after an action, a replan longer than the rest of its plan gives way to the rest (false: every replan)
     buffer_size: 10             # plans and action infos kept by stamp, for the coordinator's /defnet/fold_step
-    workspace_file: workspace.yaml
-    camera_file: camera.yaml    # Kinect depth goals are made into height maps with its intrinsics and mount
+    workspace_file: workspace.yaml  # read-only
+    camera_file: camera.yaml    # read-only
     publish_plan_image: true    # /defnet/plan_image: current | sub-goal | goal
 
 fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-goals -> /defnet/action (base_link)
@@ -60,8 +66,8 @@ fam_proposer:                   # defnet_ros/fam_proposer.py: observation + sub-
     model_dir: ""               # the same model folder as fpm_planner's ("" = models/default)
     device: cpu
     torch_threads: 1
-    workspace_file: workspace.yaml
-    camera_file: camera.yaml
+    workspace_file: workspace.yaml  # read-only
+    camera_file: camera.yaml    # read-only
     place_radius_px: 4.0        # FAM: place = pick + the largest flow within this of the pick (0: at the pick, FabricFlowNet's)
     flip_average: true          # FAM: FlowNet averaged over the image's mirror flips (false: the network's own flow)
     skip_reached_subgoals: true # FAM: act towards the plan's first sub-goal the towel has not reached (false: the first)
@@ -80,7 +86,8 @@ iim_coordinator:                # defnet_ros/iim_coordinator.py: /fold, /fold_ca
     plan_timeout_s: 20.0        # node clock: plan info and action for a fresh observation
     motion_timeout_s: 120.0     # node clock: the driver's result of one pick-and-place
     wall_guard_s: 600.0         # wall clock: no wait lasts longer, whatever /clock does
-    status_period_s: 1.0        # /defnet/status, wall time
+    clock_timeout_s: 5.0        # use_sim_time: a fold ends (clock_frozen) when /clock stands still this long in wall time
+    status_period_s: 1.0        # /defnet/status, wall time; read-only
     publish_debug_image: true
-    workspace_file: workspace.yaml
-    camera_file: camera.yaml
+    workspace_file: workspace.yaml  # read-only
+    camera_file: camera.yaml    # read-only; Kinect depth goals are made into height maps with its intrinsics and mount

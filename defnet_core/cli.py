@@ -132,7 +132,7 @@ def _generate(args) -> int:
 
 def _ros_module(module: str, argv: list[str]) -> int:
     """Run a defnet_ros module's main in a process of its own: the verbs that drive the ROS graph
-    (demo, bench graph) live in defnet_ros, and defnet_core never imports rclpy."""
+    (demo, goal, bench graph) live in defnet_ros, and defnet_core never imports rclpy."""
     import subprocess
 
     return subprocess.call([sys.executable, "-m", module, *argv])
@@ -242,6 +242,10 @@ def build_parser() -> argparse.ArgumentParser:
     # listed for --help; main() passes `defnet demo ...` on to defnet_ros.demo, whose flags they are
     verbs.add_parser("demo", help="the main job (make demo): fold a goal through the whole ROS graph; "
                      "flags: defnet demo --help")
+    # likewise passed on to defnet_ros.goal_tool (it needs rclpy)
+    verbs.add_parser("goal", help="on a running graph: `defnet goal publish FILE|NAME` sets the goal (a .npy / "
+                     ".png height map or a goal of the library), `defnet goal capture --out FILE` saves the "
+                     "current observation as one; flags: defnet goal --help")
 
     generate = verbs.add_parser("generate", help="generate training episodes in the simulator (HDF5 shards)")
     generate.add_argument("--out", required=True, help="folder of the shards (a rerun resumes: complete shards are kept)")
@@ -363,6 +367,8 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     if argv[:1] == ["demo"]:
         return _ros_module("defnet_ros.demo", argv[1:])
+    if argv[:1] == ["goal"]:
+        return _ros_module("defnet_ros.goal_tool", argv[1:])
     args = build_parser().parse_args(argv)
     try:
         return args.run(args)

@@ -2,7 +2,8 @@
 
 It brings the six nodes up (sim_bridge's cell as ``sim_cloth``, each node in its own process, a ROS
 domain of its own, localhost only), makes the named goal's height map from the goal library (its
-folds executed on the nominal towel, sim_bridge.oracle.make_goal_state), publishes it on
+folds executed by the oracle from the demo's own start towel, the ``seed``'s: the paper's protocol,
+a goal of the same towel in the same place, defnet eval's ``same_start``), publishes it on
 ``/defnet/goal_image``, calls ``/fold``, and prints the coordinator's status as it changes and the
 timing of every step. At the end: /fold's answer, the true mean particle distance to the goal
 state before and after (from ``/sim/particles``), the debug pictures of every step as PNG files
@@ -25,7 +26,8 @@ from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import image_to_numpy
 from defnet_ros.sim_graph import GraphError, SimGraph
 from sim_bridge.goals import GoalLibrary
-from sim_bridge.oracle import make_goal_state, sim_config_for
+from sim_bridge.cell import SimCell
+from sim_bridge.oracle import execute_goal, sim_config_for
 
 STARTUP_TIMEOUT_S = 180.0  # wall: six processes importing torch, MuJoCo, Pinocchio and rclpy on two cores
 STEP_TIMEOUT_S = 240.0     # wall, per allowed step: one pick-and-place of the 25x25 towel and its plan
@@ -41,8 +43,12 @@ def run_demo(model_dir, goal_name: str = "diagonal_triangle", goals_file="goals.
     out.mkdir(parents=True, exist_ok=True)
     goal = GoalLibrary.load(goals_file).get(goal_name)
     sim_config = sim_config_for(grid)
-    say(f"demo: goal {goal.name!r} (tier {goal.tier}): making its height map on the nominal towel")
-    goal_state = make_goal_state(goal, sim_config)
+    say(f"demo: goal {goal.name!r} (tier {goal.tier}): making its height map from the start towel of seed {seed}")
+    cell = SimCell(sim_config, seed=seed)  # the towel sim_cloth starts from with the same seed
+    try:
+        goal_state = execute_goal(cell, goal).final
+    finally:
+        cell.close()
     workspace = WorkspaceConfig.load()
     goal_particles = workspace.table_to_base(goal_state.particles)  # /sim/particles is in base_link
     params = [f"sim_cloth:seed:={seed}", "sim_cloth:publish_color:=false", *params]

@@ -22,8 +22,15 @@ then stops on. Interfaces (QoS in brackets):
 - ``/defnet/action_info`` diagnostic_msgs/DiagnosticArray, out [reliable, 10]: which of the stacked
   sub-goals each action went towards (graph_messages.action_info_msg), published just before the
   action, same stamp: the planner keeps the rest of the plan after it (``keep_plan``).
+- ``/defnet/fold_step`` std_msgs/Header, in [reliable, transient local, 1] (iim_coordinator): whether
+  a fold runs (``frame_id`` not empty); a model reloaded during one is swapped in as it ends.
 
-Parameters: see config/nodes.yaml, section ``fam_proposer``.
+It works only on sub-goals, which fpm_planner makes only while a fold runs: between folds it keeps
+the latest observations and nothing else. Its per-action log line is at DEBUG.
+
+Parameters: see config/nodes.yaml, section ``fam_proposer``; each is applied when set (the model's
+and the place rule's reload the policy, refused with the reason when it does not load), but the
+config files, which are read-only.
 """
 
 from __future__ import annotations
@@ -43,10 +50,11 @@ from std_msgs.msg import Header
 from defnet_core.policy import Action, PolicyConfig, PolicyInputError
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, points_to_pose_array
-from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, ACTION_TOPIC, BASE_FRAME, OBSERVATION_TOPIC, RELIABLE,
-                                       SUBGOAL_TOPIC, action_info_msg, bounded_put, declare_policy, split_subgoals,
+from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, ACTION_TOPIC, BASE_FRAME, FOLD_STEP_TOPIC, GOAL_QOS,
+                                       OBSERVATION_TOPIC, RELIABLE,
+                                       SUBGOAL_TOPIC, PolicyLoader, action_info_msg, bounded_put, split_subgoals,
                                        stamp_ns)
-from defnet_ros.params import declare
+from defnet_ros.params import apply_when_set, declare, set_attribute
 
 
 def action_to_pose_array(action: Action, height: np.ndarray, layer_thickness_m: float, workspace: WorkspaceConfig,
@@ -76,10 +84,12 @@ class FamProposer(Node):
         min_action_px = declare(self, "min_action_px", PolicyConfig.min_action_px,
                                 "FAM: a sub-goal it moves the towel less than this for (observation px) is reached; "
                                 "iim_coordinator's min_action_px", 0.0, 1000.0)
-        self.policy, self.workspace, _ = declare_policy(self, place_radius_px=place_radius_px,
-                                                        flip_average=flip_average, skip_reached_subgoals=skip_reached,
-                                                        goal_place=goal_place,
-                                                        min_action_px=min_action_px)
+        self.loader = PolicyLoader(self, place_radius_px=place_radius_px, flip_average=flip_average,
+                                   skip_reached_subgoals=skip_reached, goal_place=goal_place,
+                                   min_action_px=min_action_px)
+        self.policy, self.workspace = self.loader.policy, self.loader.workspace
+        self.pending_policy = None  # one reloaded during a fold: swapped in when the fold ends
+        self.folding = False  # the coordinator's latest /defnet/fold_step names a fold
         self.layer_thickness_m = declare(self, "layer_thickness_m", 0.008,
                                          "the place is this far above the surface under it: one cloth layer (m)",
                                          0.0, 0.05)
@@ -92,7 +102,23 @@ class FamProposer(Node):
         self.action_info_pub = self.create_publisher(DiagnosticArray, ACTION_INFO_TOPIC, RELIABLE)
         self.create_subscription(Image, OBSERVATION_TOPIC, self.on_observation, qos_profile_sensor_data)
         self.create_subscription(Image, SUBGOAL_TOPIC, self.on_subgoal, RELIABLE)
+        self.create_subscription(Header, FOLD_STEP_TOPIC, self.on_fold_step, GOAL_QOS)
+        apply_when_set(self, {**self.loader.handlers(self.use_policy),
+                              **{name: set_attribute(self, name) for name in ("layer_thickness_m", "buffer_size")}})
         self.get_logger().info(f"ready: actions on {ACTION_TOPIC} in {BASE_FRAME}")
+
+    def use_policy(self, policy) -> None:
+        """A policy reloaded for a parameter set: at once between folds, else when the fold ends."""
+        if self.folding:
+            self.pending_policy = policy
+            self.get_logger().info("the reloaded policy is used from the end of the running fold on")
+        else:
+            self.policy = policy
+
+    def on_fold_step(self, msg: Header) -> None:
+        self.folding = bool(msg.frame_id)
+        if not self.folding and self.pending_policy is not None:
+            self.policy, self.pending_policy = self.pending_policy, None
 
     def on_observation(self, msg: Image) -> None:
         key = stamp_ns(msg.header.stamp)
@@ -123,7 +149,7 @@ class FamProposer(Node):
         self.action_pub.publish(action_to_pose_array(action, height, self.layer_thickness_m, self.workspace,
                                                      subgoal.header))
         self.actions_published += 1
-        self.get_logger().info(f"action {action.pick_uv.tolist()} -> {action.place_uv.tolist()} px "
+        self.get_logger().debug(f"action {action.pick_uv.tolist()} -> {action.place_uv.tolist()} px "
                                f"({action.length_px:.1f} px) towards sub-goal {index + 1} of {len(subgoals)}")
 
 

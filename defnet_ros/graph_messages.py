@@ -9,14 +9,22 @@ driver's results are matched with their requests. It holds one DiagnosticStatus 
 ERROR otherwise (``no_goal``, ``bad_goal``, ``bad_observation``, ``no_path``), ``message`` says
 why, and values ``outcome``, ``steps_remaining`` (sub-goals left, 0 for the empty plan),
 ``n_shortest_paths``, ``start_node``, ``goal_node``, ``goal_distance`` (L1 latent distance of the
-goal to its node), ``goal_stamp`` (the goal image's stamp), ``fold_step_stamp`` (the latest fold
-step the planner had, below) and ``kept`` (``true`` when the plan is the rest of the last step's
-plan, kept over a longer replan: defnet_core.iim.kept_plan). A ``planned`` answer comes with a
+goal to its node), ``goal_id`` (the coordinator's id of the goal it planned for, below),
+``fold_step_stamp`` (the latest fold step the planner had, below) and ``kept`` (``true`` when the
+plan is the rest of the last step's plan, kept over a longer replan: defnet_core.iim.kept_plan). A ``planned`` answer comes with a
 sub-goals (stacked) on ``/defnet/subgoal`` of the same stamp, published before the plan info.
 
+Fold goals: only the coordinator reads the user's ``/defnet/goal_image``; it checks it (GoalDecoder),
+gives it a goal id of its own (an integer, new for every goal message) and, when a fold begins,
+hands it to the planner on ``/defnet/fold_goal`` (sensor_msgs/Image 32FC1, the S x S height map,
+``header.frame_id`` the goal id in decimal; reliable, transient local, depth 1). The planner plans
+for that goal only, and every plan info names its id.
+
 Fold steps: the coordinator publishes a std_msgs/Header on ``/defnet/fold_step`` (reliable, transient
-local, depth 1) when a fold begins (stamp zero) and after each executed action (the stamp of the
-observation that action was planned from), and acts only on plan info naming the latest one: the
+local, depth 1) when a fold begins (stamp zero) and before each action (the stamp of the
+observation that action was planned from), ``header.frame_id`` the fold's goal id; when the fold
+ends, one with an empty ``frame_id``: no fold runs, and the planner (so the proposer too) rests.
+The coordinator acts only on plan info naming the latest fold step and its goal id: the
 planner's plan after an action is the IIM's replan of that step, which may keep the rest of the
 plan the action came from (``keep_plan``). The proposer says which sub-goal each action went towards
 on ``/defnet/action_info`` (DiagnosticArray, one status named ``fam_proposer/action``, values
@@ -45,6 +53,7 @@ from defnet_ros.params import declare
 
 OBSERVATION_TOPIC = "/defnet/observation"
 GOAL_TOPIC = "/defnet/goal_image"
+FOLD_GOAL_TOPIC = "/defnet/fold_goal"
 SUBGOAL_TOPIC = "/defnet/subgoal"
 PLAN_INFO_TOPIC = "/defnet/plan_info"
 PLAN_IMAGE_TOPIC = "/defnet/plan_image"
@@ -82,6 +91,16 @@ def stamp_ns(stamp) -> int:
     return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
 
 
+def goal_id_of(frame_id: str) -> int | None:
+    """The goal id a /defnet/fold_goal image or /defnet/fold_step header names (None: no fold / no
+    id; ValueError for a frame_id that is neither empty nor a positive integer)."""
+    if frame_id == "":
+        return None
+    if not frame_id.isdigit() or int(frame_id) == 0:
+        raise ValueError(f"a goal id is a positive integer in header.frame_id, got {frame_id!r}")
+    return int(frame_id)
+
+
 def bounded_put(buffer: OrderedDict, key, value, size: int) -> None:
     """``buffer[key] = value``, dropping the oldest entries beyond ``size`` (a buffer by stamp)."""
     buffer[key] = value
@@ -98,7 +117,7 @@ class PlanInfo:
     start_node: int = -1
     goal_node: int = -1
     goal_distance: float = float("nan")
-    goal_stamp_ns: int = 0
+    goal_id: int = 0
     fold_step_stamp_ns: int = 0
     kept: bool = False
 
@@ -114,7 +133,7 @@ class PlanInfo:
         values = {"outcome": self.outcome, "steps_remaining": str(self.steps_remaining),
                   "n_shortest_paths": str(self.n_shortest_paths), "start_node": str(self.start_node),
                   "goal_node": str(self.goal_node), "goal_distance": repr(self.goal_distance),
-                  "goal_stamp": str(self.goal_stamp_ns), "fold_step_stamp": str(self.fold_step_stamp_ns),
+                  "goal_id": str(self.goal_id), "fold_step_stamp": str(self.fold_step_stamp_ns),
                   "kept": str(self.kept).lower()}
         status = DiagnosticStatus(level=DiagnosticStatus.OK if self.ok else DiagnosticStatus.ERROR,
                                   name=PLAN_STATUS_NAME, message=self.message, hardware_id="defnet",
@@ -132,7 +151,7 @@ class PlanInfo:
             return cls(outcome=values["outcome"], message=statuses[0].message,
                        steps_remaining=int(values["steps_remaining"]), n_shortest_paths=int(values["n_shortest_paths"]),
                        start_node=int(values["start_node"]), goal_node=int(values["goal_node"]),
-                       goal_distance=float(values["goal_distance"]), goal_stamp_ns=int(values["goal_stamp"]),
+                       goal_distance=float(values["goal_distance"]), goal_id=int(values["goal_id"]),
                        fold_step_stamp_ns=int(values["fold_step_stamp"]), kept=_flag(values["kept"]))
         except (KeyError, ValueError) as exc:
             raise ValueError(f"malformed plan info values {values}: {exc}") from exc
@@ -201,28 +220,63 @@ class GoalDecoder:
         return height > self.mask_threshold_m
 
 
-def declare_policy(node, seed: int = 0, **settings) -> tuple[DeFNetPolicy, WorkspaceConfig, KinectConfig]:
-    """The parameters both model nodes (fpm_planner, fam_proposer) declare, and what they load.
-    ``seed`` seeds the draw among shortest paths (the planner's parameter); ``settings`` are the node's
-    own PolicyConfig fields: the planner's sub-goal sharpening, the proposer's place rule, flip
-    averaging, the sub-goal skip and its threshold.
+class PolicyLoader:
+    """What both model nodes (fpm_planner, fam_proposer) declare and load: ``model_dir`` and
+    ``device`` (reloaded when set), ``torch_threads`` (applied when set), ``workspace_file`` and
+    ``camera_file`` (read-only); ``settings`` are the node's own PolicyConfig fields, declared by the
+    node under the same names (the planner's seed and sub-goal sharpening, the proposer's place rule,
+    flip averaging, the sub-goal skip and its threshold), reloaded when set as well.
     The IIM's stop on a short action is the coordinator's, so by default the policy here keeps every
-    action (min_action_px 0)."""
-    model_dir = declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, lsr.npz "
-                        "('': the shipped default model)")
-    device = declare(node, "device", "cpu", "torch device, cpu or cuda[:N]")
-    # one thread by default: the graph runs six processes; torch's default of one thread per core
-    # in each model node left its OpenMP threads competing with the simulator for the cores
-    torch.set_num_threads(declare(node, "torch_threads", 1, "torch CPU threads for this node's inference", 1, 64))
-    workspace_file = declare(node, "workspace_file", "workspace.yaml", "workspace YAML (table pose, ROI)")
-    camera_file = declare(node, "camera_file", "camera.yaml",
-                          "camera YAML (depth intrinsics and mount for Kinect goals, cloth threshold)")
-    model_dir = model_dir or default_model_dir()
-    workspace, kinect = WorkspaceConfig.load(workspace_file), KinectConfig.load(camera_file)
-    config = PolicyConfig(**{"min_action_px": 0.0, **settings}, seed=seed, device=device,
-                          mask_threshold_m=kinect.mask_threshold_m)
-    node.get_logger().info(f"model folder {model_dir}")
-    return DeFNetPolicy.load(model_dir, config, workspace), workspace, kinect
+    action (min_action_px 0).
+
+    :meth:`handlers` are the parameter handlers (defnet_ros.params.apply_when_set): a set value
+    loads the policy anew, refused with the reason when it does not load (a folder without the model
+    files, an unknown device); the loaded policy goes to ``on_loaded``, which swaps it in between
+    folds."""
+
+    def __init__(self, node, **settings):
+        self.node = node
+        self.values = {"model_dir": declare(node, "model_dir", "", "model folder: vae.pt, flownet.pt, picknet.pt, "
+                                            "lsr.npz ('': the shipped default model); set: reloaded between folds"),
+                       "device": declare(node, "device", "cpu", "torch device, cpu or cuda[:N]; set: reloaded"),
+                       **settings}
+        # one thread by default: the graph runs six processes; torch's default of one thread per core
+        # in each model node left its OpenMP threads competing with the simulator for the cores
+        torch.set_num_threads(declare(node, "torch_threads", 1, "torch CPU threads for this node's inference",
+                                      1, 64))
+        workspace_file = declare(node, "workspace_file", "workspace.yaml", "workspace YAML (table pose, ROI)",
+                                 read_only=True)
+        camera_file = declare(node, "camera_file", "camera.yaml",
+                              "camera YAML (depth intrinsics and mount for Kinect goals, cloth threshold)",
+                              read_only=True)
+        self.workspace, self.kinect = WorkspaceConfig.load(workspace_file), KinectConfig.load(camera_file)
+        self.policy = self.load(self.values)
+
+    def load(self, values: dict) -> DeFNetPolicy:
+        model_dir = values["model_dir"] or default_model_dir()
+        settings = {k: v for k, v in values.items() if k not in ("model_dir", "device")}
+        config = PolicyConfig(**{"min_action_px": 0.0, **settings}, device=values["device"],
+                              mask_threshold_m=self.kinect.mask_threshold_m)
+        self.node.get_logger().info(f"model folder {model_dir}")
+        return DeFNetPolicy.load(model_dir, config, self.workspace)
+
+    def handlers(self, on_loaded) -> dict:
+        def reload(name):
+            def handler(value):
+                values = {**self.values, name: value}
+                try:
+                    policy = self.load(values)
+                except Exception as exc:  # noqa: BLE001 - whatever stops it loading refuses the value
+                    return f"{value!r} refused, the policy does not load with it: {exc}"
+
+                def apply():
+                    self.values = values
+                    on_loaded(policy)
+                return apply
+            return handler
+
+        return {**{name: reload(name) for name in self.values},
+                "torch_threads": lambda value: (lambda: torch.set_num_threads(value))}
 
 
 def split_subgoals(stack: np.ndarray) -> np.ndarray:

@@ -7,6 +7,7 @@ made by defnet_core.perception.HeightMapper, the same code for the simulated and
 (median-filtered; the cloth threshold is estimated from each frame's own noise, so nothing here
 needs the sensor's sigma); the camera pose comes from config/camera.yaml (there is no tf2 on
 PyPI). Stale or malformed frames are dropped with a throttled warning that says why.
+``max_frame_age_s`` and ``warning_period_s`` are applied when set; the config files are read-only.
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from sensor_msgs.msg import CameraInfo, Image
 from defnet_core.perception import CameraIntrinsics, HeightMapper, KinectConfig, PerceptionInputError
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import ImageFormatError, image_to_numpy, numpy_to_image
-from defnet_ros.params import declare
+from defnet_ros.params import apply_when_set, declare, set_attribute
 
 OBSERVATION_FRAME = "defnet_table"  # the table frame of config/workspace.yaml (ROI centre, z up)
 
@@ -31,9 +32,9 @@ class KinectIngest(Node):
     def __init__(self):
         super().__init__("kinect_ingest")
         self.workspace = WorkspaceConfig.load(declare(self, "workspace_file", "workspace.yaml",
-                                                      "workspace YAML (table pose, ROI)"))
+                                                      "workspace YAML (table pose, ROI)", read_only=True))
         self.kinect = KinectConfig.load(declare(self, "camera_file", "camera.yaml",
-                                                "camera YAML (intrinsics, mount in base_link, noise)"))
+                                                "camera YAML (intrinsics, mount in base_link, noise)", read_only=True))
         self.max_age_s = declare(self, "max_frame_age_s", 1.0, "depth frames older than this are dropped", 0.01, 60.0)
         self.warn_period_s = declare(self, "warning_period_s", 5.0, "at most one warning per reason per period",
                                      0.1, 3600.0)
@@ -45,6 +46,8 @@ class KinectIngest(Node):
         self.mask_pub = self.create_publisher(Image, "/defnet/observation_mask", qos_profile_sensor_data)
         self.create_subscription(CameraInfo, "/kinect2/sd/camera_info", self.on_camera_info, qos_profile_sensor_data)
         self.create_subscription(Image, "/kinect2/sd/image_depth_rect", self.on_depth, qos_profile_sensor_data)
+        apply_when_set(self, {"max_frame_age_s": set_attribute(self, "max_age_s"),
+                              "warning_period_s": set_attribute(self, "warn_period_s")})
 
     def on_camera_info(self, msg: CameraInfo) -> None:
         """Use the driver's intrinsics (the real Kinect's calibration) once they differ from ours."""

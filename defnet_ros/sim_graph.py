@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import time
 from pathlib import Path
 
@@ -21,7 +22,7 @@ from geometry_msgs.msg import PoseArray
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image, JointState, PointCloud2
-from std_msgs.msg import String
+from std_msgs.msg import Bool, Header, String
 from std_srvs.srv import Trigger
 
 from defnet_core.config import resolve_config_path
@@ -31,10 +32,23 @@ from defnet_ros.graph_messages import (ACTION_TOPIC, DEBUG_IMAGE_TOPIC, FOLD_CAN
                                        GOAL_TOPIC, OBSERVATION_TOPIC, PLAN_INFO_TOPIC, RELIABLE, STATUS_TOPIC,
                                        STEP_TIMING_TOPIC, SUBGOAL_TOPIC)
 from defnet_ros.iim_coordinator import StepTiming
-from defnet_ros.ur5_driver import LATCHED, REQUEST_TOPIC, RESULT_TOPIC
+from defnet_ros.ur5_driver import GRIPPER_COMMAND_TOPIC, HOME_TOPIC, LATCHED, REQUEST_TOPIC, RESULT_TOPIC
 from sim_bridge.ros_node import PARTICLES_TOPIC, cloud_to_particles
 
 REPO = Path(__file__).resolve().parents[1]
+
+
+def goal_status(status: str) -> tuple[int, bool] | None:
+    """(goal id, taken) of the latest goal message a /defnet/status line ends with ("... [goal <id>
+    set]" or "... [goal <id> refused: <why>]"), None before any goal."""
+    match = re.search(r"\[goal (\d+) (set|refused: .*)\]$", status, re.DOTALL)
+    return (int(match[1]), match[2] == "set") if match else None
+
+
+def goal_set_id(status: str) -> int | None:
+    """The id of the goal a /defnet/status line says the coordinator holds, None when it has none."""
+    answer = goal_status(status)
+    return answer[0] if answer is not None and answer[1] else None
 
 
 class GraphError(RuntimeError):
@@ -83,7 +97,11 @@ class SimGraph:
         self.joint_states: list[JointState] = []
         self.timings: list[StepTiming] = []
         self.debug_images: list[Image] = []
+        self.homes: list[Header] = []  # the coordinator's /ur5_driver/home requests
+        self.gripper_commands: list[bool] = []  # /pge50/command (true = close)
         sub = self.node.create_subscription
+        sub(Header, HOME_TOPIC, self.homes.append, RELIABLE)
+        sub(Bool, GRIPPER_COMMAND_TOPIC, lambda m: self.gripper_commands.append(m.data), RELIABLE)
         sub(DiagnosticArray, PLAN_INFO_TOPIC, self.plan_infos.append, RELIABLE)
         sub(PoseArray, ACTION_TOPIC, self.actions.append, RELIABLE)
         sub(PointCloud2, PARTICLES_TOPIC, self.particles.append, LATCHED)
@@ -156,8 +174,9 @@ class SimGraph:
         """Publish a goal height map (32FC1) and wait until the coordinator took it."""
         goal = numpy_to_image(np.asarray(height, dtype=np.float32), "32FC1")
         goal.header.stamp = self.node.get_clock().now().to_msg()
+        before = goal_set_id(self.statuses[-1]) if self.statuses else None
         self.goal_pub.publish(goal)
-        self.spin_until(lambda: self.statuses and self.statuses[-1].endswith("[goal set]"), timeout_s,
+        self.spin_until(lambda: self.statuses and goal_set_id(self.statuses[-1]) not in (None, before), timeout_s,
                         "the coordinator to take the goal")
 
     def fold(self, timeout_s: float, on_spin=None) -> Trigger.Response:

@@ -41,7 +41,8 @@ def test_the_demo_folds_through_the_graph_and_writes_its_figures(model_dir, tmp_
                        params=["iim_coordinator:min_action_px:=0.0", "fam_proposer:flip_average:=false"])
 
     assert figures == json.loads((tmp_path / "demo.json").read_text())
-    assert figures["success"], figures["answer"]
+    # one step allowed: the fold ends on max_steps, which is no success (the goal was not judged reached)
+    assert not figures["success"], figures["answer"]
     assert figures["answer"].startswith("1 step(s), final IoU ") and "stopped: max_steps" in figures["answer"]
     assert len(figures["steps"]) == 1 and figures["steps"][0]["step"] == 1
     assert 0 < figures["steps"][0]["motion_s"] < figures["steps"][0]["step_s"] <= figures["fold_wall_s"]
@@ -52,7 +53,7 @@ def test_the_demo_folds_through_the_graph_and_writes_its_figures(model_dir, tmp_
     picture = cv2.imread(figures["debug_pictures"][-1])
     assert picture.shape == (200, 600, 3)
     assert any(line.startswith("  step 1: ") for line in lines)
-    assert any("/fold answered success" in line for line in lines)
+    assert any("/fold answered failure" in line for line in lines)
 
 
 def test_the_demo_verb_refuses_an_unknown_goal_and_a_folder_without_a_model(model_dir, tmp_path, capfd):

@@ -1,6 +1,7 @@
-"""fpm_planner in-process: a peer node publishes goal and observations, the planner answers each
-observation with plan info of the same stamp (and the plan's sub-goals, stacked, when there is a
-step to take).
+"""fpm_planner in-process: a peer node plays the coordinator (the fold's goal with its goal id, the
+fold steps) and the camera; while a fold runs the planner answers each observation with plan info
+of the same stamp naming the goal id (and the plan's sub-goals, stacked, when there is a step to
+take), and while none runs it plans nothing.
 
 The model is a tiny random-weight one whose roadmap is a chain of one node per given height map
 (defnet_ros.testing.build_tiny_model), so plans between those height
@@ -19,11 +20,9 @@ from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from defnet_core.perception import HeightMapper, KinectConfig
-from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import image_to_numpy, numpy_to_image
 from defnet_ros.fpm_planner import FpmPlanner
-from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, FOLD_STEP_TOPIC, GOAL_QOS, GOAL_TOPIC, OBSERVATION_TOPIC,
+from defnet_ros.graph_messages import (ACTION_INFO_TOPIC, FOLD_GOAL_TOPIC, FOLD_STEP_TOPIC, GOAL_QOS, OBSERVATION_TOPIC,
                                        PLAN_IMAGE_TOPIC, PLAN_INFO_TOPIC, RELIABLE, SUBGOAL_TOPIC, PlanInfo,
                                        action_info_msg)
 from defnet_ros.testing import Peer, build_tiny_model, header
@@ -33,7 +32,8 @@ def planner_graph(model_dir, **parameters) -> Peer:
     """The planner on ``model_dir`` and a peer publishing goals and observations, listening to its answers."""
     overrides = [Parameter("model_dir", value=str(model_dir))] + [Parameter(k, value=v) for k, v in parameters.items()]
     graph = Peer(lambda context: FpmPlanner(context=context, parameter_overrides=overrides))
-    graph.goals = graph.peer.create_publisher(Image, GOAL_TOPIC, GOAL_QOS)
+    graph.goals = graph.peer.create_publisher(Image, FOLD_GOAL_TOPIC, GOAL_QOS)
+    graph.fold_steps = graph.peer.create_publisher(Header, FOLD_STEP_TOPIC, GOAL_QOS)
     graph.observations = graph.peer.create_publisher(Image, OBSERVATION_TOPIC, qos_profile_sensor_data)
     graph.subgoals = graph.listen(SUBGOAL_TOPIC, Image, RELIABLE)
     graph.infos = graph.listen(PLAN_INFO_TOPIC, DiagnosticArray, RELIABLE)
@@ -48,9 +48,13 @@ def graph(model_dir):
     graph.close()
 
 
-def set_goal(graph, msg: Image) -> None:
+def set_goal(graph, msg: Image, goal_id: int | None = None) -> None:
+    """Hand the planner ``msg`` as the goal of a fold that begins (goal id: the header's seconds)."""
+    goal_id = goal_id or msg.header.stamp.sec
+    msg.header.frame_id = str(goal_id)
     graph.goals.publish(msg)
-    graph.spin_until(lambda: graph.node.goal_stamp_ns == msg.header.stamp.sec * 10**9, what="the goal")
+    graph.spin_until(lambda: graph.node.goal_id == goal_id, what="the goal")
+    fold_step(graph, 0, goal_id=goal_id)
 
 
 def ask(graph, height: np.ndarray, sec: int) -> PlanInfo:
@@ -73,7 +77,7 @@ def test_a_one_step_plan_gives_the_goal_as_sub_goal_with_the_observation_stamp(g
 
     assert info.outcome == "planned" and info.ok
     assert (info.steps_remaining, info.n_shortest_paths, info.start_node, info.goal_node) == (1, 1, 0, 1)
-    assert info.goal_stamp_ns == 10**9
+    assert info.goal_id == 1
     graph.spin_until(lambda: graph.subgoals and graph.pictures, what="the sub-goal and the plan image")
     subgoal = graph.subgoals[0]
     assert subgoal.header.stamp.sec == 5 and subgoal.encoding == "32FC1"
@@ -101,26 +105,33 @@ def test_the_goal_state_gives_the_empty_plan_and_no_sub_goal(graph, towels):
     assert graph.subgoals == []
 
 
-def test_no_goal_and_bad_goals_are_reported_per_observation(graph, towels):
+def test_nothing_is_planned_while_no_fold_runs(graph, towels):
     flat, folded = towels
+    msg = numpy_to_image(flat, "32FC1", header(7))
+    graph.spin_until(lambda: graph.observations.publish(msg) or graph.node.frames_idle >= 3, what="idle frames")
+    set_goal(graph, numpy_to_image(folded, "32FC1", header(3)))
+    assert ask(graph, flat, sec=8).outcome == "planned"
+    fold_step(graph, 0, goal_id=0)  # the fold ends
+    idle, planned = graph.node.frames_idle, graph.node.frames_planned
+    graph.spin_until(lambda: graph.observations.publish(msg) or graph.node.frames_idle >= idle + 3, what="idle frames")
+    assert {i.header.stamp.sec for i in graph.infos} == {8} and graph.node.frames_planned == planned
+
+
+def test_a_fold_goal_not_yet_arrived_and_a_malformed_one_are_reported_per_observation(graph, towels):
+    flat, folded = towels
+    fold_step(graph, 0, goal_id=5)  # a fold to goal 5, whose image has not come
     info = ask(graph, flat, sec=7)
-    assert (info.outcome, info.ok) == ("no_goal", False) and GOAL_TOPIC in info.message
+    assert (info.outcome, info.ok, info.goal_id) == ("no_goal", False, 0) and FOLD_GOAL_TOPIC in info.message
 
     set_goal(graph, numpy_to_image(folded[:100, :100].copy(), "32FC1", header(3)))
     info = ask(graph, flat, sec=8)
-    assert info.outcome == "bad_goal" and "100x100" in info.message
+    assert (info.outcome, info.goal_id) == ("bad_goal", 3) and "100x100" in info.message
 
     nan_goal = folded.copy()
     nan_goal[50, 50] = np.nan
     set_goal(graph, numpy_to_image(nan_goal, "32FC1", header(4)))
     info = ask(graph, flat, sec=9)
-    assert info.outcome == "bad_goal" and "NaN" in info.message
-
-    set_goal(graph, numpy_to_image(np.zeros_like(folded), "32FC1", header(10)))
-    assert "empty" in ask(graph, flat, sec=11).message
-
-    set_goal(graph, numpy_to_image((folded * 1000).astype(np.uint16), "16UC1", header(12)))
-    assert "encoding '16UC1'" in ask(graph, flat, sec=13).message
+    assert info.outcome == "bad_goal" and "finite 200x200" in info.message
     assert graph.subgoals == []
 
 
@@ -129,31 +140,6 @@ def test_a_bad_observation_is_reported(graph, towels):
     set_goal(graph, numpy_to_image(folded, "32FC1", header(14)))
     info = ask(graph, flat[:50, :50].copy(), sec=15)
     assert info.outcome == "bad_observation" and "200x200" in info.message
-
-
-def test_a_kinect_depth_goal_is_made_into_a_height_map(graph):
-    """A 512x424 16UC1 depth image of a raised square (a synthetic towel seen by the configured
-    Kinect): the planner's goal is HeightMapper's height map of it."""
-    kinect, workspace = KinectConfig.load(), WorkspaceConfig.load()
-    intrinsics, extrinsics = kinect.depth.intrinsics, kinect.mount.extrinsics
-    # depth of the table plane (z = 0 in the table frame) along every pixel's ray, and 10 mm nearer
-    # the camera where the ray meets the table inside the middle 0.2 m square
-    u, v = np.meshgrid(np.arange(intrinsics.width), np.arange(intrinsics.height))  # pixel centres (cx convention)
-    rays = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], -1)
-    rays_table = rays @ (workspace.table_rotation_in_base.T @ extrinsics.rotation).T
-    origin = workspace.base_to_table(extrinsics.position)
-    depth_m = -origin[2] / rays_table[..., 2]
-    hit = origin[:2] + rays_table[..., :2] * depth_m[..., None]
-    towel = np.all(np.abs(hit) < 0.1, axis=-1)
-    depth_m = np.where(towel, (0.010 - origin[2]) / rays_table[..., 2], depth_m)
-    depth = np.round(depth_m * 1000).astype(np.uint16)
-    expected = HeightMapper.from_config(kinect, workspace)(depth).height
-    assert 0.008 < expected.max() < 0.012
-
-    set_goal(graph, numpy_to_image(depth, "16UC1", header(16)))
-
-    np.testing.assert_array_equal(graph.node.goal, expected)
-    assert graph.node.goal_error == ""
 
 
 def test_the_planner_needs_a_model_folder(tmp_path, monkeypatch):
@@ -187,14 +173,19 @@ def test_a_two_step_plan_stacks_the_decoded_node_over_the_goal(tmp_path, towels)
         graph.close()
 
 
-def fold_step(graph, sec: int, acted_on: int | None = None) -> None:
+def fold_step(graph, sec: int, acted_on: int | None = None, goal_id: int | None = None) -> None:
     """The proposer's action info for ``sec`` (when ``acted_on`` is given), then the coordinator's fold
-    step ``sec`` (0: a fold's start), once the planner has it."""
+    step ``sec`` (0: a fold's start) of the fold to ``goal_id`` (default: the planner's goal; 0: no
+    fold runs), once the planner has it."""
     if acted_on is not None:
         graph.action_infos.publish(action_info_msg(header(sec), acted_on, 2))
         graph.spin_until(lambda: sec * 10**9 in graph.node.acted_on, what=f"the action info of {sec}")
-    graph.fold_steps.publish(header(sec))
-    graph.spin_until(lambda: graph.node.fold_step_ns == sec * 10**9, what=f"fold step {sec}")
+    goal_id = graph.node.goal_id if goal_id is None else goal_id
+    step = header(sec)
+    step.frame_id = str(goal_id) if goal_id else ""
+    graph.fold_steps.publish(step)
+    graph.spin_until(lambda: graph.node.fold_step_ns == sec * 10**9 and graph.node.fold_goal_id == (goal_id or None),
+                     what=f"fold step {sec}")
 
 
 @pytest.mark.parametrize("keep", [True, False])
@@ -202,7 +193,6 @@ def test_after_an_action_a_longer_replan_gives_way_to_the_rest_of_its_plan(tmp_p
     flat, folded = towels
     half = np.where(folded > 0, np.maximum(flat, folded) * 0.75, 0).astype(np.float32)
     graph = planner_graph(build_tiny_model(tmp_path / "model", [flat, half, folded]), keep_plan=keep)
-    graph.fold_steps = graph.peer.create_publisher(Header, FOLD_STEP_TOPIC, GOAL_QOS)
     graph.action_infos = graph.peer.create_publisher(DiagnosticArray, ACTION_INFO_TOPIC, RELIABLE)
     try:
         set_goal(graph, numpy_to_image(folded, "32FC1", header(20)))
@@ -227,3 +217,50 @@ def test_after_an_action_a_longer_replan_gives_way_to_the_rest_of_its_plan(tmp_p
     finally:
         graph.close()
 
+
+
+def test_parameters_are_applied_when_set_or_refused_as_read_only(graph, tmp_path, towels):
+    """``ros2 param set`` on the planner (the same set_parameters path): a model folder that does not
+    load is refused with the reason and the old model stays; one that loads is used from then on
+    (between folds at once, during a fold from its end); keep_plan is applied; camera_file is
+    read-only."""
+    flat, folded = towels
+    half = np.where(folded > 0, np.maximum(flat, folded) * 0.75, 0).astype(np.float32)
+    three = build_tiny_model(tmp_path / "three", [flat, half, folded])  # flat -> folded takes 2 steps here
+    old = graph.node.policy
+
+    missing, read_only, keep = graph.node.set_parameters([
+        Parameter("model_dir", value=str(tmp_path / "nonexistent")), Parameter("camera_file", value="other.yaml"),
+        Parameter("keep_plan", value=False)])
+
+    assert not missing.successful and "model_dir: " in missing.reason and "not found" in missing.reason
+    assert not read_only.successful and "read-only" in read_only.reason
+    assert keep.successful and graph.node.keep_plan is False
+    assert graph.node.policy is old and graph.node.get_parameter("model_dir").value == str(graph.node.loader.values[
+        "model_dir"])
+
+    set_goal(graph, numpy_to_image(folded, "32FC1", header(30)))  # a fold runs: the swap waits for its end
+    assert graph.node.set_parameters([Parameter("model_dir", value=str(three))])[0].successful
+    assert ask(graph, flat, sec=31).steps_remaining == 1
+    fold_step(graph, 0, goal_id=0)  # the fold ends
+    set_goal(graph, numpy_to_image(folded, "32FC1", header(32)))
+    assert ask(graph, flat, sec=33).steps_remaining == 2
+    assert graph.node.get_parameter("model_dir").value == str(three)
+
+
+def test_every_parameter_is_applied_when_set_or_read_only():
+    """apply_when_set refuses a node that leaves a declared parameter neither handled nor read-only."""
+    from defnet_ros.params import apply_when_set, declare
+
+    context = rclpy.Context()
+    rclpy.init(context=context)
+    node = rclpy.create_node("params_check", context=context)
+    try:
+        declare(node, "handled", 1, "applied", 0, 10)
+        declare(node, "fixed", "a", "read-only", read_only=True)
+        declare(node, "forgotten", 2.0, "neither", 0.0, 5.0)
+        with pytest.raises(ValueError, match="parameter forgotten is neither read-only nor applied when set"):
+            apply_when_set(node, {"handled": lambda value: (lambda: None)})
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)

@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from rcl_interfaces.srv import ListParameters
 from std_srvs.srv import Trigger
 
 from defnet_core.config import load_yaml
@@ -43,7 +44,7 @@ from defnet_core.robot import RobotConfig
 from defnet_core.workspace import WorkspaceConfig
 from defnet_ros.conversions import points_to_pose_array, pose_array_to_points
 from defnet_ros.graph_messages import BASE_FRAME, FOLD_CANCEL_SERVICE
-from defnet_ros.sim_graph import SimGraph
+from defnet_ros.sim_graph import GraphError, SimGraph
 from defnet_ros.testing import build_tiny_model
 from defnet_ros.ur5_driver import REQUEST_TOPIC
 from sim_bridge.cell import SimCell
@@ -127,13 +128,27 @@ class Graph(SimGraph):
         process.wait(timeout=10)
 
     def restart(self, node: str) -> None:
-        """Start ``node`` again and wait for a message from it (a killed node's endpoints stay in the
-        ROS graph until their lease ends, so publisher counts do not say it is back)."""
-        sign_of_life = {"fpm_planner": self.plan_infos, "fam_proposer": self.actions,
-                        "ur5_driver": self.diagnostics}[node]
+        """Start ``node`` again and wait for an answer from it (a killed node's endpoints stay in the
+        ROS graph until their lease ends, so publisher counts do not say it is back): the driver's
+        diagnostics, or, from the planner and the proposer, which are silent between folds, an answer
+        to a parameter service call (only a live node answers)."""
         self.group.start_node(node)
-        sign_of_life.clear()
-        self.spin_until(lambda: sign_of_life and self.ready(), STARTUP_TIMEOUT_S, f"{node} to come back")
+        if node == "ur5_driver":
+            self.diagnostics.clear()
+            self.spin_until(lambda: self.diagnostics and self.ready(), STARTUP_TIMEOUT_S, f"{node} to come back")
+        else:
+            client = self.node.create_client(ListParameters, f"/{node}/list_parameters")
+            deadline = time.monotonic() + STARTUP_TIMEOUT_S
+            while True:  # a call the killed node's lingering endpoint took is never answered: ask again
+                self.spin_until(client.service_is_ready, STARTUP_TIMEOUT_S, f"{node}'s parameter service")
+                future = client.call_async(ListParameters.Request())
+                try:
+                    self.spin_until(future.done, 2.0, f"{node}'s answer", killed=None)
+                    break
+                except GraphError:
+                    assert time.monotonic() < deadline, f"{node} did not come back\n{self.tail()}"
+            self.node.destroy_client(client)
+            self.spin_until(self.ready, STARTUP_TIMEOUT_S, f"{node} to come back")
         if node == "ur5_driver":
             # the killed driver's request subscription stays in the graph until its lease ends, and a
             # request published to it is lost: the driver is back once only the new one is there
@@ -150,6 +165,13 @@ class Graph(SimGraph):
             assert not others and time.monotonic() < deadline, f"waiting for /fold: {others}\n{self.tail()}"
             self.executor.spin_once(timeout_sec=0.05)
         return future.result()
+
+
+def ran_to_its_end(answer: Trigger.Response) -> bool:
+    """The fold ended on one of the IIM's own stops (success only on plan_empty)."""
+    reason = re.search(r"stopped: (\w+) \(", answer.message)
+    assert reason and reason[1] in ("plan_empty", "action_too_short", "max_steps", "action_budget"), answer.message
+    return answer.success == (reason[1] == "plan_empty")
 
 
 @pytest.fixture(scope="module")
@@ -175,7 +197,7 @@ def test_fold_runs_the_iim_loop_and_moves_the_towel_only_by_the_actions(graph):
     match = re.fullmatch(r"(\d+) step\(s\), final IoU (\d\.\d{3}) to the goal, stopped: (\w+) \(.*\)", answer.message)
     assert match, answer.message
     steps, iou, reason = int(match[1]), float(match[2]), match[3]
-    assert answer.success, answer.message
+    assert answer.success == (reason == "plan_empty"), answer.message  # success: the goal's node reached
     # the start is the roadmap's start node, one step from the goal node: the first action is taken
     assert 1 <= steps <= MAX_STEPS and reason in ("plan_empty", "max_steps")
     assert steps == len(graph.requests) and 0.0 <= iou <= 1.0
@@ -212,8 +234,7 @@ def test_a_killed_node_makes_fold_time_out_naming_it_and_fold_works_once_it_is_b
     assert graph.requests == []  # nothing moved
 
     graph.restart(node)
-    answer = graph.fold(FOLD_TIMEOUT_S)
-    assert answer.success, answer.message
+    assert ran_to_its_end(graph.fold(FOLD_TIMEOUT_S))
 
 
 def test_a_driver_killed_mid_motion_fails_the_fold_and_fold_works_once_it_is_back(graph):
@@ -230,8 +251,7 @@ def test_a_driver_killed_mid_motion_fails_the_fold_and_fold_works_once_it_is_bac
     assert f"stopped: timeout (no result from ur5_driver within {MOTION_TIMEOUT_S:g} s (node clock))" in answer.message
 
     graph.restart("ur5_driver")
-    answer = graph.fold(FOLD_TIMEOUT_S)
-    assert answer.success, answer.message
+    assert ran_to_its_end(graph.fold(FOLD_TIMEOUT_S))
 
 
 def test_an_action_outside_the_workspace_is_refused_by_the_driver_reported_and_nothing_moves(graph):
@@ -259,20 +279,23 @@ def test_an_action_outside_the_workspace_is_refused_by_the_driver_reported_and_n
     assert len(graph.requests) == 1  # the coordinator passed it on; the driver refused it
     home = np.array(RobotConfig.load().motion.home_joints)
     assert graph.joint_states and max(np.abs(np.array(j.position) - home).max() for j in graph.joint_states) < 1e-9
-    np.testing.assert_array_equal(graph.fresh_particles("fam_proposer"), before)
+    # the towel untouched: the fold's start opens the gripper, and the simulator steps its physics
+    # while the jaws move, so the towel at rest settles by some micrometres, nothing like a grasp
+    np.testing.assert_allclose(graph.fresh_particles("fam_proposer"), before, rtol=0, atol=1e-4)
 
     graph.restart("fam_proposer")
 
 
-def test_fold_cancel_during_a_motion_stops_the_arm_and_the_fold_answers_cancelled(graph):
+def test_fold_cancel_during_a_motion_stops_the_arm_and_the_next_fold_starts_open_and_home(graph):
+    """/fold_cancel while the towel is held: the arm stops where it is, the gripper still closed; the
+    next /fold first opens the gripper and moves the arm home (through ur5_driver), then acts."""
     graph.reset_towel()
     graph.requests.clear()
     future = graph.fold_client.call_async(Trigger.Request())
     graph.spin_until(lambda: graph.requests, FOLD_TIMEOUT_S, "the first pick-and-place request")
     home = np.array(RobotConfig.load().motion.home_joints)
-    graph.joint_states.clear()
-    moving = lambda: graph.joint_states and np.abs(np.array(graph.joint_states[-1].position) - home).max() > 0.02  # noqa: E731
-    graph.spin_until(moving, MOTION_TIMEOUT_S, "the arm to move")
+    graph.gripper_commands.clear()
+    graph.spin_until(lambda: graph.gripper_commands == [True], MOTION_TIMEOUT_S, "the gripper to close on the towel")
     cancel = graph.cancel_client.call_async(Trigger.Request())
     graph.spin_until(cancel.done, 10.0, "/fold_cancel")
     assert cancel.result().success and cancel.result().message == "cancelling: the arm is being stopped"
@@ -293,3 +316,13 @@ def test_fold_cancel_during_a_motion_stops_the_arm_and_the_fold_answers_cancelle
     again = graph.cancel_client.call_async(Trigger.Request())
     graph.spin_until(again.done, 10.0, "/fold_cancel when idle")
     assert (again.result().success, again.result().message) == (False, "no fold is running")
+    assert graph.gripper_commands == [True]  # the towel is still held
+
+    graph.requests.clear()
+    graph.homes.clear()
+    fold = graph.fold_client.call_async(Trigger.Request())
+    graph.spin_until(lambda: graph.requests or fold.done(), FOLD_TIMEOUT_S, "the next fold's first request")
+    assert graph.requests, fold.result().message
+    assert len(graph.homes) == 1 and graph.gripper_commands == [True, False]  # opened before the first action
+    assert np.abs(np.array(graph.joint_states[-1].position) - home).max() < 1e-3  # and the arm went home
+    graph.spin_until(fold.done, FOLD_TIMEOUT_S, "the answer of the next /fold")
