@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -150,7 +151,17 @@ def main(argv=None) -> int:
     except GraphError as exc:
         print(f"defnet demo: {exc}", file=sys.stderr)
         return 1
-    return 0 if figures["success"] else 1
+    return 0 if fold_ran_to_an_iim_stop(figures["answer"]) else 1
+
+
+def fold_ran_to_an_iim_stop(answer: str) -> bool:
+    """Whether /fold's answer ends on one of the IIM's own stops (defnet_core.iim.IIM_STOPS): the fold
+    ran to its end, reached the goal or not (its ``success``), as opposed to a driver fault, a
+    timeout or a cancel. The demo's exit code is 0 then: the job ran and reported what it did."""
+    from defnet_core.iim import IIM_STOPS
+
+    match = re.search(r"stopped: ([a-z_]+)", answer)
+    return match is not None and match.group(1) in IIM_STOPS
 
 
 if __name__ == "__main__":

@@ -62,3 +62,12 @@ def test_the_demo_verb_refuses_an_unknown_goal_and_a_folder_without_a_model(mode
     assert "no_such_goal" in capfd.readouterr().err
     assert main(["demo", "--model", str(tmp_path), "--out", str(tmp_path)]) == 2
     assert f"model folder {str(tmp_path)!r} lacks vae.pt, flownet.pt, picknet.pt, lsr.npz" in capfd.readouterr().err
+
+
+def test_the_demo_exits_0_on_every_iim_stop_and_1_on_a_failure():
+    from defnet_ros.demo import fold_ran_to_an_iim_stop
+
+    assert fold_ran_to_an_iim_stop("1 step(s), final IoU 0.952 to the goal, stopped: plan_empty (start node 4 is the goal node)")
+    assert fold_ran_to_an_iim_stop("1 step(s), final IoU 0.887 to the goal, stopped: action_budget (the plan's 2 step(s) ...)")
+    assert not fold_ran_to_an_iim_stop("0 step(s), final IoU 0.100 to the goal, stopped: driver_lost (ur5_driver left)")
+    assert not fold_ran_to_an_iim_stop("refused: no goal")
