@@ -1,4 +1,4 @@
-# The Kinect V2 over the towel workspace (REFERENCE.md, "Kinect V2"), as kinect2_bridge publishes it.
+# The Kinect V2 over the towel workspace (sd depth 512x424 16UC1 mm, qhd colour 960x540), as kinect2_bridge publishes it.
 # Read by defnet_core.perception.KinectConfig; the simulated Kinect (sim_bridge.kinect) renders these
 # streams, and the height mapper turns the depth stream into observations, sim and real alike.
 # Optical frames (REP 103): z forward, x right, y down; pixel centres at integer (u, v) (camera_info).

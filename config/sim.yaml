@@ -24,7 +24,7 @@ trials:                     # evaluation-like runs (sim_bridge.oracle.sim_config
   side_y_m: 0.30            # (`defnet eval --towel 0.35` or `--towel 0.30x0.40` for another towel)
   start_yaw_rad: null       # start yaw drawn in [-a, a]; null: cloth's
 physics:
-  timestep_s: 0.008         # 8 ms keeps the layering (REFERENCE.md: 10 ms let 5 % pass through)
+  timestep_s: 0.008         # 8 ms keeps the layering (at 10 ms 5 % of a folded top layer passed through)
   solver_iterations: 50     # Newton; converges in 2-6 (capping it at 3 made settling slower)
   solver_tolerance: 1.0e-8
   max_vertex_speed_m_s: 20.0  # a faster vertex means the simulation went unstable: an error

@@ -3,7 +3,7 @@
 # model is trained with; a `--config FILE` of the same layout is merged over it (a section's keys
 # replace these, `model` / `augment` / `roadmap` mappings merge key by key), and the flags
 # (--epochs, --batch-size, --lr, --device, --workers, --seed, --val-fraction) win over both.
-# Fields left out take the dataclass defaults, the reference hyperparameters (REFERENCE.md).
+# Fields left out take the dataclass defaults, the reference hyperparameters (FabricFlowNet, LSR-v2, DeFNet).
 
 # The held-out episodes, one choice for the whole model folder: every part selects its checkpoint on
 # them and quality.py measures on them. Never the evaluation goals.

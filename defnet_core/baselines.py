@@ -1,5 +1,5 @@
 """DeFNet, its ablations and the baselines as named methods with one interface (paper, Secs.
-"Simulation experiments" and "Ablations"; DESIGN.md, "Baselines").
+"Simulation experiments" and "Ablations").
 
 ``run_method(name, env, task, policy) -> Episode``: every method starts from the environment's
 current state and folds towards ``task``'s goal; ``env`` has ``observe()`` / ``execute(pick_xy,

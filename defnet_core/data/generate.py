@@ -1,6 +1,6 @@
 """`defnet generate`: training episodes from the simulated cell, written as HDF5 shards.
 
-An episode (paper, "Training dataset"; REFERENCE.md, FabricFlowNet / LSR data): a flat towel of a
+An episode (paper, "Training dataset"; as FabricFlowNet's and LSR-v2's data): a flat towel of a
 seeded size, start pose, physics and sensor noise (every range of config/sim.yaml), then 1-4 folds
 of one fold family (corners in, a triangle folded further, a half fold folded further, ...: THEMES)
 or of mixed primitives, in cloth-normalised coordinates (the goal library's language,
